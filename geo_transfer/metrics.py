@@ -10,8 +10,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 from torchmetrics import Metric
+from torchmetrics.utilities import dim_zero_cat
 
 from geo_transfer.geometry.epipolar import algebraic_distance, sampson_distance, symmetric_epipolar_distance
+from geo_transfer.geometry.pose import AUC_THRESHOLDS_DEG, pose_auc, pose_errors
 from geo_transfer.geometry.rigid import angle_error_deg, shift_error_px
 
 
@@ -82,3 +84,88 @@ class SampsonDistance(_EpipolarMetric):
     """Sampson error (squared, pixels^2), mean over pairs."""
 
     fn = staticmethod(sampson_distance)
+
+
+# --- relative-pose metrics (geometry.pose) --------------------------------------------------------------------
+
+
+class MeanDeg(MeanOf):
+    """Mean of per-pair pose errors in degrees, ``update(errors (B,))``; inf/NaN pairs are skipped and counted."""
+
+    def values(self, errors: Tensor) -> Tensor:
+        return errors
+
+
+class CountOf(Metric):
+    """Number of pairs flagged, ``update(flags (B,) bool)``, summed over processes (e.g. pairs without a GT pose)."""
+
+    full_state_update = False
+    higher_is_better = False
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+
+    def update(self, flags: Tensor) -> None:
+        self.count += flags.detach().bool().sum().cpu()
+
+    def compute(self) -> Tensor:
+        return self.count.double()
+
+
+class PoseAUC(Metric):
+    """SuperGlue's pose AUC up to ``threshold_deg`` of per-pair errors, ``update(errors (B,))`` (inf = failure).
+
+    Keeps every error (concatenated across processes), since the AUC is not a mean of per-pair values.
+    NaN errors (pairs without a GT pose) must be dropped before :meth:`update`.
+    """
+
+    full_state_update = False
+    higher_is_better = True
+
+    def __init__(self, threshold_deg: float, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.threshold_deg = float(threshold_deg)
+        self.add_state("errors", default=[], dist_reduce_fx="cat")
+
+    def update(self, errors: Tensor) -> None:
+        self.errors.append(errors.detach().double().flatten().cpu())
+
+    def compute(self) -> Tensor:
+        errors = dim_zero_cat(self.errors) if len(self.errors) else torch.zeros(0, dtype=torch.float64)
+        return torch.tensor(pose_auc(errors.numpy(), [self.threshold_deg])[0], dtype=torch.float64)
+
+
+def pose_metrics(thresholds_deg=AUC_THRESHOLDS_DEG) -> dict[str, Metric]:
+    """The pose metrics of an F estimate, by ``metrics.json`` key (fed by :func:`update_pose_metrics`)."""
+    out: dict[str, Metric] = {"rot_err_deg": MeanDeg(), "t_err_deg": MeanDeg()}
+    out.update({f"pose_auc@{t:g}": PoseAUC(t) for t in thresholds_deg})
+    out.update({"pose_failed": CountOf(), "pose_skipped_small_t": CountOf()})
+    return out
+
+
+#: The keys of :func:`pose_metrics`.
+POSE_METRIC_KEYS = frozenset(pose_metrics())
+
+
+def update_pose_metrics(metrics, F: Tensor, batch: dict) -> None:
+    """Recover each pair's pose from ``F`` ``(B, 3, 3)`` and update the :func:`pose_metrics` in ``metrics``.
+
+    ``batch`` holds ``K1``, ``K2``, ``R``, ``t``, ``pts1``, ``pts2``, ``pts_mask`` (see
+    :mod:`~geo_transfer.data.fmatrix_pairs`). A pair whose GT translation is zero has no direction to compare
+    with: it is left out of ``t_err_deg`` and the AUCs and counted in ``pose_skipped_small_t``. A pair whose
+    pose cannot be recovered (a failed estimate) is counted in ``pose_failed`` and enters the AUCs with an
+    infinite error.
+    """
+    rot, trans = pose_errors(F, batch["K1"], batch["K2"], batch["R"], batch["t"], batch["pts1"], batch["pts2"],
+                             batch["pts_mask"])
+    no_direction = torch.linalg.vector_norm(batch["t"].detach().double().cpu(), dim=-1) == 0
+    trans = trans.masked_fill(no_direction, float("nan"))
+    metrics["rot_err_deg"].update(rot)
+    metrics["t_err_deg"].update(trans)
+    worst = torch.maximum(rot, trans)[~no_direction]
+    for name, m in metrics.items():
+        if name.startswith("pose_auc@"):
+            m.update(worst)
+    metrics["pose_failed"].update(torch.isinf(rot))
+    metrics["pose_skipped_small_t"].update(no_direction)

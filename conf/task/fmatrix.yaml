@@ -11,4 +11,5 @@ task:
     alpha: 1.0               # L = MSE + alpha * Huber + beta * SED; paper alpha = 1
     beta: 10.0               # paper: 10; the authors' public code uses 0.5
     delta: 1.0
+  pose_metrics: true         # also rot_err_deg, t_err_deg, pose_auc@5/10/20 from E = K2^T F K1 (beyond the paper)
   monitor: val/sed

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import torch
 
-from geo_transfer.baselines.sift_ransac import sift_ransac_full_predictor, sift_ransac_predictor
+from geo_transfer.baselines.eight_point import eight_point_predictor
+from geo_transfer.baselines.sift_ransac import MATCHING_BASELINES
 from geo_transfer.baselines.simple import constant_predictor, gt_predictor, zero_predictor
 
 BASELINES = {
     "rigid": {"zero": zero_predictor},
-    "fmatrix": {"constant": constant_predictor, "gt": gt_predictor, "sift_ransac": sift_ransac_predictor,
-                "sift_ransac_full": sift_ransac_full_predictor},
+    # sift_ransac, sift_magsac, orb_ransac on the crops, each also as <name>_full at full resolution
+    "fmatrix": {"constant": constant_predictor, "gt": gt_predictor, **MATCHING_BASELINES,
+                "eight_point": eight_point_predictor},
 }
 # What every run reports unless test.baseline_names says otherwise (SIFT+RANSAC is slower: evaluate.py).
 DEFAULT_BASELINES = {"rigid": ["zero"], "fmatrix": ["constant", "gt"]}

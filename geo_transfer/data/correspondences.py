@@ -130,13 +130,15 @@ def sift_features(img: np.ndarray, n_features: int = 0) -> tuple[np.ndarray, np.
 
 
 def match_features(
-    feat1: tuple[np.ndarray, np.ndarray], feat2: tuple[np.ndarray, np.ndarray], ratio: float = 0.8
+    feat1: tuple[np.ndarray, np.ndarray], feat2: tuple[np.ndarray, np.ndarray], ratio: float = 0.8,
+    norm: int = cv2.NORM_L2,
 ) -> Points:
     """Nearest-neighbour descriptor matches that pass Lowe's ratio test, most distinctive first.
 
     Args:
-        feat1, feat2: ``(xy, desc)`` of the two images, from :func:`sift_features`.
+        feat1, feat2: ``(xy, desc)`` of the two images, from :func:`sift_features` (or :func:`orb_features`).
         ratio: a match is kept if its distance is below ``ratio`` times that of the second-nearest descriptor.
+        norm: descriptor distance, ``cv2.NORM_L2`` (SIFT) or ``cv2.NORM_HAMMING`` (ORB's binary descriptors).
 
     Returns:
         pts1, pts2: ``(N, 2)`` float32 pixels of image 1 and image 2, sorted by increasing distance ratio.
@@ -144,7 +146,7 @@ def match_features(
     (xy1, d1), (xy2, d2) = feat1, feat2
     if len(d1) == 0 or len(d2) < 2:
         return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+    knn = cv2.BFMatcher(norm).knnMatch(d1, d2, k=2)
     good = [(m.distance / max(n.distance, 1e-12), m.queryIdx, m.trainIdx) for m, n in knn if m.distance < ratio * n.distance]
     good.sort()
     idx1 = np.array([g[1] for g in good], dtype=np.int64)
@@ -163,6 +165,21 @@ def sift_matches(img1: np.ndarray, img2: np.ndarray, ratio: float = 0.8, n_featu
         pts1, pts2: ``(N, 2)`` float32 pixels of ``img1`` and ``img2``, most distinctive match first.
     """
     return match_features(sift_features(img1, n_features), sift_features(img2, n_features), ratio)
+
+
+def orb_features(img: np.ndarray, n_features: int = 5000) -> tuple[np.ndarray, np.ndarray]:
+    """ORB keypoints and binary descriptors of one image (``xy`` ``(K, 2)`` float32 pixels, ``desc`` ``(K, 32)`` uint8)."""
+    keypoints, desc = cv2.ORB_create(nfeatures=n_features).detectAndCompute(to_gray(img), None)
+    xy = np.array([k.pt for k in keypoints], dtype=np.float32).reshape(-1, 2)
+    return xy, (desc if desc is not None else np.zeros((0, 32), np.uint8))
+
+
+def orb_matches(img1: np.ndarray, img2: np.ndarray, ratio: float = 0.8, n_features: int = 5000) -> Points:
+    """ORB matches of two images with Lowe's ratio test on Hamming distances (no geometric verification).
+
+    Args and returns as :func:`sift_matches`; ``n_features`` keypoints per image (ORB needs a cap; 5000).
+    """
+    return match_features(orb_features(img1, n_features), orb_features(img2, n_features), ratio, cv2.NORM_HAMMING)
 
 
 def filter_by_gt(

@@ -10,7 +10,11 @@ normalized (:func:`~geo_transfer.geometry.fundamental.normalize_fundamental`). I
 - ``pts1``, ``pts2``: ``(N, 2)`` float32 correspondences in pixels of the crops (those that fall outside either
   crop are dropped; N may differ between items, :func:`~geo_transfer.data.base.collate_pairs` pads them);
 - ``meta``: ``sequence``, ``frame1``, ``frame2``, ``camera1``, ``camera2``, ``crop_xy`` (top-left of the crop in
-  the ``image_size`` images) and ``index``.
+  the ``image_size`` images) and ``index``;
+- ``K1``, ``K2``: ``(3, 3)`` float32 intrinsics in pixels of the two crops, A_i K_i (upper triangular, fx ≠ fy
+  after the non-uniform resize), so that F ∝ K2⁻ᵀ [t]× R K1⁻¹;
+- ``R``, ``t``: ``(3, 3)``, ``(3,)`` float32 GT relative pose from the dataset's cameras, X2 = R X1 + t (t in
+  world units), for the pose metrics (:mod:`~geo_transfer.geometry.pose`).
 """
 
 from __future__ import annotations
@@ -107,6 +111,8 @@ class PairRecord:
         F: ``(3, 3)`` float64 F in pixels of the *source* images (before the resize), x2ᵀ F x1 = 0.
         wh1, wh2: ``(W, H)`` of the source images; the array rows are these resized to ``S`` x ``S``.
         meta: copied into the item's ``meta``.
+        K1, K2, R, t: the pair's cameras (:class:`ViewPair`'s, in pixels of the source images), from which the
+            item's crop intrinsics and GT relative pose are given; ``None`` when unknown (the item then has none).
     """
 
     index1: int
@@ -115,6 +121,10 @@ class PairRecord:
     wh1: tuple[int, int]
     wh2: tuple[int, int]
     meta: dict[str, Any] = field(default_factory=dict)
+    K1: np.ndarray | None = None
+    K2: np.ndarray | None = None
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
 
 
 def pair_maps(record: PairRecord, size: int, x0: int, y0: int) -> tuple[Tensor, Tensor]:
@@ -123,6 +133,23 @@ def pair_maps(record: PairRecord, size: int, x0: int, y0: int) -> tuple[Tensor, 
     A1 = crop @ resize_matrix(record.wh1, (size, size), dtype=torch.float64)
     A2 = crop @ resize_matrix(record.wh2, (size, size), dtype=torch.float64)
     return A1, A2
+
+
+def pair_cameras(record: PairRecord, A1: Tensor, A2: Tensor) -> dict[str, Tensor]:
+    """``K1``, ``K2`` (the record's intrinsics mapped by the pixel maps ``A1``, ``A2``), ``R``, ``t``; float32.
+
+    Empty when the record carries no cameras. A pixel map acts on projections, A K [R | t] X, so the crop's
+    intrinsics are A K; the relative pose does not change with a resize or crop.
+    """
+    if record.K1 is None:
+        return {}
+    as_t = partial(torch.as_tensor, dtype=torch.float64)
+    return {
+        "K1": (A1 @ as_t(record.K1)).float(),
+        "K2": (A2 @ as_t(record.K2)).float(),
+        "R": as_t(record.R).float(),
+        "t": as_t(record.t).reshape(3).float(),
+    }
 
 
 def points_in_crop(pts1: Tensor, pts2: Tensor, crop_size: int) -> Tensor:
@@ -194,7 +221,7 @@ class FundamentalPairDataset(Dataset):
         pts1 = transform_points(A1, torch.as_tensor(np.asarray(src1), dtype=torch.float64).reshape(-1, 2))
         pts2 = transform_points(A2, torch.as_tensor(np.asarray(src2), dtype=torch.float64).reshape(-1, 2))
         keep = points_in_crop(pts1, pts2, c)
-        return {
+        item = {
             "img1": to_tensor(img1, self.mean, self.std),
             "img2": to_tensor(img2, self.mean, self.std),
             "F": F.float(),
@@ -202,6 +229,8 @@ class FundamentalPairDataset(Dataset):
             "pts2": pts2[keep].float(),
             "meta": {**rec.meta, "crop_xy": (x0, y0), "index": i},
         }
+        item.update(pair_cameras(rec, A1, A2))
+        return item
 
     def fundamental_matrices(self) -> Tensor:
         """``(len, 3, 3)`` float32: every item's normalized GT F under the centre crop, without decoding images."""
@@ -449,7 +478,7 @@ class FundamentalDataModule(PairDataModule):
             [partial(read_image, f) for f in files], files, self.image_size, self.cache_dir, f"{self.name}-{stage}"
         )
         records = [
-            PairRecord(row[p.file1], row[p.file2], r.F, r.wh1, r.wh2, p.meta())
+            PairRecord(row[p.file1], row[p.file2], r.F, r.wh1, r.wh2, p.meta(), p.K1, p.K2, p.R, p.t)
             for p, r in zip(pairs, requests, strict=True)
         ]
         return FundamentalPairDataset(

@@ -435,6 +435,7 @@ def build_planar_scene_datasets(dm) -> tuple[FundamentalPairDataset, Fundamental
             PairRecord(
                 2 * k, 2 * k + 1, scene.fundamental(), (size, size), (size, size),
                 {"sequence": f"planar/{stage}", "frame1": int(i), "frame2": int(i), "camera1": "view1", "camera2": "view2"},
+                scene.K, scene.K, scene.R, scene.t,
             )
             for k, (i, scene) in enumerate(zip(indices, scenes, strict=True))
         ]

@@ -15,7 +15,16 @@ from torch import Tensor, nn
 
 from geo_transfer.data.images import to_uint8
 from geo_transfer.geometry.rigid import denormalize_rigid, image_center, rigid_matrix
-from geo_transfer.metrics import SED, AlgebraicDistance, AngleMAEDeg, SampsonDistance, ShiftL2Px
+from geo_transfer.metrics import (
+    SED,
+    AlgebraicDistance,
+    AngleMAEDeg,
+    SampsonDistance,
+    POSE_METRIC_KEYS,
+    ShiftL2Px,
+    pose_metrics,
+    update_pose_metrics,
+)
 from geo_transfer.models.heads import FundamentalHead, RigidHead
 from geo_transfer.models.losses import fundamental_loss, rigid_loss
 
@@ -78,14 +87,18 @@ class RigidTask:
 class FundamentalTask:
     """Fundamental matrix between two views, ``x2^T F x1 = 0`` in pixels of the network input.
 
-    Config: ``head`` (MLP widths), ``loss`` (``alpha``: Huber weight, ``beta``: SED weight, ``delta``).
+    Config: ``head`` (MLP widths), ``loss`` (``alpha``: Huber weight, ``beta``: SED weight, ``delta``),
+    ``pose_metrics`` (also report the relative-pose errors and AUCs of :func:`~geo_transfer.metrics.pose_metrics`
+    for batches that carry the pair's intrinsics and GT pose).
     """
 
     name = "fmatrix"
     metric_names = ("sed", "ad", "sampson")
 
-    def __init__(self, head: dict | None = None, loss: dict | None = None, **_: object) -> None:
+    def __init__(self, head: dict | None = None, loss: dict | None = None, pose_metrics: bool = True,
+                 **_: object) -> None:
         self.head_cfg, self.loss_cfg = dict(head or {}), dict(loss or {})
+        self.pose_metrics = bool(pose_metrics)
 
     def make_head(self, in_dim: int) -> nn.Module:
         return FundamentalHead(in_dim, **self.head_cfg)
@@ -94,11 +107,17 @@ class FundamentalTask:
         return fundamental_loss(pred, batch["F"], batch["pts1"], batch["pts2"], batch["pts_mask"], **self.loss_cfg)
 
     def make_metrics(self) -> nn.ModuleDict:
-        return nn.ModuleDict({"sed": SED(), "ad": AlgebraicDistance(), "sampson": SampsonDistance()})
+        metrics = {"sed": SED(), "ad": AlgebraicDistance(), "sampson": SampsonDistance()}
+        if self.pose_metrics:
+            metrics.update(pose_metrics())
+        return nn.ModuleDict(metrics)
 
     def update_metrics(self, metrics: nn.ModuleDict, pred: Tensor, batch: dict) -> None:
-        for m in metrics.values():
-            m.update(pred, batch["pts1"], batch["pts2"], batch["pts_mask"])
+        for name, m in metrics.items():
+            if name not in POSE_METRIC_KEYS:  # the pose metrics are fed below, from one pose recovery per pair
+                m.update(pred, batch["pts1"], batch["pts2"], batch["pts_mask"])
+        if "rot_err_deg" in metrics and "K1" in batch:
+            update_pose_metrics(metrics, pred, batch)
 
     def panel(self, batch: dict, pred: Tensor, mean: Sequence[float], std: Sequence[float], k: int) -> np.ndarray:
         """``(H, W, 3)`` uint8: for ``k`` pairs, a few points on image 1 and their epipolar lines in
