@@ -16,7 +16,7 @@ from geo_transfer.data.sample_datamodule import SampleDataModule
 from geo_transfer.geometry.epipolar import symmetric_epipolar_error
 
 POOLS = {"train_scenes": 16, "val_scenes": 6, "test_scenes": 6}
-KEYS = {"img1", "img2", "F", "pts1", "pts2", "meta"}
+KEYS = {"img1", "img2", "F", "pts1", "pts2", "meta", "K1", "K2", "R", "t"}
 MEAN, STD = (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)
 
 

@@ -1,0 +1,146 @@
+"""Pose metrics of F estimates on data with known cameras, and the stronger classical baselines."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from geo_transfer.baselines import score_baselines
+from geo_transfer.data.base import collate_pairs
+from geo_transfer.data.correspondences import orb_matches, sift_matches
+from geo_transfer.data.sample_datamodule import SampleDataModule
+from geo_transfer.geometry.fundamental import fundamental_from_pose, normalize_fundamental
+from geo_transfer.geometry.pose import pose_auc
+from geo_transfer.metrics import POSE_METRIC_KEYS, PoseAUC
+from geo_transfer.models.tasks import FundamentalTask
+
+from conftest import compose
+
+POSE_KEYS = {"rot_err_deg", "t_err_deg", "pose_auc@5", "pose_auc@10", "pose_auc@20"}
+
+
+@pytest.fixture(scope="module")
+def planar_dm(tmp_path_factory):
+    dm = SampleDataModule(task="fmatrix", train_photos=["astronaut", "rocket"], val_photos=["camera"],
+                          test_photos=["coffee", "chelsea"], n_splits=1, batch_size=4, num_workers=0,
+                          scene={"train_scenes": 8, "val_scenes": 4, "test_scenes": 8},
+                          cache_dir=str(tmp_path_factory.mktemp("cache")))
+    dm.setup()
+    return dm
+
+
+def test_item_cameras_reproduce_the_item_f(planar_dm):
+    """The crop intrinsics and GT pose of an item give its F: K2⁻ᵀ [t]× R K1⁻¹ ∝ F (both normalized)."""
+    for ds in (planar_dm.train_set, planar_dm.test_set):
+        for i in range(3):
+            it = ds[i]
+            F = fundamental_from_pose(*(it[k].double() for k in ("K1", "K2", "R", "t")))
+            assert torch.allclose(normalize_fundamental(F), it["F"].double(), atol=1e-5)
+            assert it["K1"][2].tolist() == [0, 0, 1] and it["K1"][1, 0] == 0
+
+
+def test_gt_and_eight_point_reach_the_pose_floor_and_constant_does_not(planar_dm):
+    out = score_baselines(FundamentalTask(), planar_dm, ["gt", "eight_point", "constant"])
+    for name in ("gt", "eight_point"):  # planar-scene correspondences are exact
+        assert out[name]["rot_err_deg"] < 1e-3 and out[name]["t_err_deg"] < 1e-3, out[name]
+        assert out[name]["pose_auc@5"] == pytest.approx(1.0, abs=1e-4)
+        assert out[name]["pose_failed"] == 0 and out[name]["pose_skipped_small_t"] == 0
+    # One F for cameras that move at random: several degrees off, AUC@5 far from 1.
+    assert out["constant"]["rot_err_deg"] > 1.0 and out["constant"]["pose_auc@5"] < 0.5
+    assert POSE_KEYS <= set(out["constant"]) and out["eight_point"]["failed_pairs"] == 0
+
+
+def test_sift_magsac_and_orb_ransac_estimate_f_on_planar_scenes(planar_dm):
+    out = score_baselines(FundamentalTask(), planar_dm, ["constant", "sift_magsac", "orb_ransac"])
+    for name in ("sift_magsac", "orb_ransac"):
+        assert out[name]["sed"] < 0.2 * out["constant"]["sed"], (name, out[name], out["constant"])
+        assert out[name]["rot_err_deg"] < out["constant"]["rot_err_deg"], (name, out[name])
+
+
+def test_orb_matches_are_consistent_with_a_known_shift():
+    rng = np.random.default_rng(0)
+    img = (rng.random((64, 64)) * 255).astype(np.uint8)
+    img = np.kron(img, np.ones((4, 4), np.uint8))  # 256x256 blocks: corners for ORB and SIFT
+    shifted = np.roll(img, (5, 9), axis=(0, 1))
+    for match in (orb_matches, sift_matches):
+        p1, p2 = match(img, shifted)
+        inside = (p1[:, 0] < 240) & (p1[:, 1] < 240)
+        assert inside.sum() > 20
+        # Within a pixel: ORB's keypoints of coarser pyramid levels sit on that level's grid (scale 1.2^k).
+        assert np.median(np.abs(p2[inside] - p1[inside] - [9, 5]), axis=0).max() < 1.0, match.__name__
+
+
+def test_pose_metrics_skip_and_count_pairs_without_translation(planar_dm):
+    batch = collate_pairs([planar_dm.test_set[i] for i in range(4)])
+    batch["t"][1] = 0  # no direction to compare with
+    task = FundamentalTask()
+    metrics = task.make_metrics()
+    F = batch["F"].clone()
+    F[2] = float("nan")  # a failed estimate
+    task.update_metrics(metrics, F, batch)
+    got = {k: float(m.compute()) for k, m in metrics.items()}
+    assert got["pose_skipped_small_t"] == 1 and got["pose_failed"] == 1
+    # Two good pairs of three with a direction; the failure counts as an infinite error in the AUC.
+    assert got["pose_auc@20"] == pytest.approx(2 / 3, abs=1e-4)
+    assert got["rot_err_deg"] < 1e-3 and set(POSE_METRIC_KEYS) <= set(got)
+    assert not FundamentalTask(pose_metrics=False).make_metrics().keys() & POSE_METRIC_KEYS
+
+
+def test_pose_auc_metric_over_batches_equals_the_function():
+    errs = torch.tensor([0.5, 7.0, math.inf, 2.0, 15.0, 30.0], dtype=torch.float64)
+    m = PoseAUC(10)
+    m.update(errs[:2])
+    m.update(errs[2:])
+    assert float(m.compute()) == pytest.approx(pose_auc(errs, [10])[0])
+
+
+def test_model_and_baselines_report_pose_metrics(tmp_path):
+    from geo_transfer.training import train
+
+    cfg = compose(["task=fmatrix", "data=sample", "backbone=tiny_resnet", "trainer=cpu", "logger=none",
+                   "data.batch_size=4", "data.num_workers=0", "trainer.enable_progress_bar=false", "panel_pairs=0",
+                   "trainer.fast_dev_run=true", "+data.scene.train_scenes=4", "+data.scene.val_scenes=4",
+                   "+data.scene.test_scenes=4", "test.baseline_names=[constant,gt,eight_point]"], tmp_path)
+    m = train(cfg)
+    assert POSE_KEYS <= set(m["test"])
+    for name in ("constant", "gt", "eight_point"):
+        assert POSE_KEYS <= set(m["baselines"][name]), name
+    assert m["baselines"]["gt"]["pose_auc@5"] == pytest.approx(1.0, abs=1e-4)
+
+
+KITTI_SLICE = dict(train_sequences=["01"], val_sequences=["01"], test_sequences=["01"], frame_range=[0, 21],
+                   pairing="sequential", n_splits=1, num_workers=0, batch_size=8)
+
+
+@pytest.fixture(scope="module")
+def kitti_sequential(shared_data, tmp_path_factory):
+    from geo_transfer.data.kitti_datamodule import KittiDataModule
+
+    dm = KittiDataModule(root=str(shared_data / "kitti_odometry"), cache_dir=str(tmp_path_factory.mktemp("kitti")),
+                         **KITTI_SLICE)
+    dm.setup()
+    return dm
+
+
+@pytest.mark.realdata
+def test_kitti_sequential_pose_floor_and_magsac_against_ransac(kitti_sequential):
+    out = score_baselines(FundamentalTask(), kitti_sequential, ["gt", "constant", "sift_ransac", "sift_magsac"])
+    # The GT pose comes from poses/01.txt, the GT F from the same poses through the crop: exact up to float32.
+    assert out["gt"]["rot_err_deg"] < 0.1 and out["gt"]["t_err_deg"] < 0.1
+    assert out["gt"]["pose_auc@5"] == pytest.approx(1.0, abs=1e-4)
+    assert out["constant"]["rot_err_deg"] > 10 * out["gt"]["rot_err_deg"]
+    assert out["constant"]["t_err_deg"] > 10 * out["gt"]["t_err_deg"]
+    # MAGSAC++ is not worse than RANSAC on SED.
+    assert out["sift_magsac"]["sed"] <= out["sift_ransac"]["sed"], (out["sift_magsac"], out["sift_ransac"])
+    assert out["sift_magsac"]["failed_pairs"] == 0
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+def test_kitti_sequential_full_resolution_magsac_against_ransac(kitti_sequential):
+    out = score_baselines(FundamentalTask(), kitti_sequential, ["sift_ransac_full", "sift_magsac_full", "orb_ransac_full"])
+    assert out["sift_magsac_full"]["sed"] <= out["sift_ransac_full"]["sed"], out
+    assert out["orb_ransac_full"]["failed_pairs"] == 0 and out["orb_ransac_full"]["sed"] < 5, out
