@@ -144,3 +144,19 @@ def test_kitti_sequential_full_resolution_magsac_against_ransac(kitti_sequential
     out = score_baselines(FundamentalTask(), kitti_sequential, ["sift_ransac_full", "sift_magsac_full", "orb_ransac_full"])
     assert out["sift_magsac_full"]["sed"] <= out["sift_ransac_full"]["sed"], out
     assert out["orb_ransac_full"]["failed_pairs"] == 0 and out["orb_ransac_full"]["sed"] < 5, out
+
+
+def test_sequential_pairs_over_a_list_of_frame_gaps(tmp_path):
+    from test_data_kitti import kitti_dm, make_kitti
+
+    from geo_transfer.data.fmatrix_pairs import frame_gaps, sequential_frame_pairs
+
+    make_kitti(tmp_path, n_frames=6)
+    dm = kitti_dm(tmp_path, tmp_path / "c", pairing="sequential", frame_gap=[1, 4])
+    pairs = dm.sequence_pairs(tmp_path, "00")
+    assert [(p.frame1, p.frame2) for p in pairs] == [(0, 1), (0, 4), (1, 2), (1, 5), (2, 3), (3, 4), (4, 5)]
+    assert dm.cache_params()["frame_gap"] == [1, 4] and kitti_dm(tmp_path, tmp_path, frame_gap=2).frame_gap == 2
+    assert sequential_frame_pairs([3, 4, 6], [1, 2]) == [(3, 4), (4, 6)]  # frames may have holes
+    for bad in (0, [1, 1], [], "x"):
+        with pytest.raises(ValueError, match="data.frame_gap"):
+            frame_gaps(bad)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from geo_transfer.data.fmatrix_pairs import FundamentalDataModule, ViewPair, read_image_size
+from geo_transfer.data.fmatrix_pairs import FundamentalDataModule, ViewPair, read_image_size, sequential_frame_pairs
 from geo_transfer.data.sceneflow_io import read_sceneflow_camera_data
 from geo_transfer.data.subsets import random_parts
 from geo_transfer.geometry.camera import blender_to_opencv, relative_pose
@@ -129,11 +129,7 @@ class FlyingThingsDataModule(FundamentalDataModule):
         cams = read_sceneflow_camera_data(root / "camera_data" / split / scene / "camera_data.txt")
         pose = lambda f: blender_to_opencv(torch.from_numpy(cams[f]["L"]))  # noqa: E731
         pairs = []
-        frames = set(left)
-        for f in left:
-            g = f + self.frame_gap
-            if g not in frames:
-                continue
+        for f, g in sequential_frame_pairs(left, self.frame_gaps):
             R, t = relative_pose(pose(f), pose(g))
             pairs.append(
                 ViewPair(str(image("left", f)), str(image("left", g)), K, K, R.numpy(), t.numpy(), sequence, f, g, "left", "left")

@@ -244,6 +244,28 @@ class FundamentalPairDataset(Dataset):
         return normalize_fundamental(transform_fundamental(F, A1, A2)).float()
 
 
+def frame_gaps(frame_gap: int | Sequence[int]) -> tuple[int, ...]:
+    """``data.frame_gap`` (a number or a list of numbers) as a tuple of distinct positive gaps, in the given order."""
+    gaps = [frame_gap] if isinstance(frame_gap, int | str) else list(frame_gap)
+    try:
+        out = tuple(int(g) for g in gaps)
+    except (TypeError, ValueError):
+        raise ValueError(f"data.frame_gap={frame_gap!r}: expected a positive number of frames or a list of them") from None
+    if not out or min(out) < 1 or len(set(out)) != len(out):
+        raise ValueError(f"data.frame_gap={frame_gap!r}: expected positive, distinct numbers of frames")
+    return out
+
+
+def sequential_frame_pairs(frames: Sequence[int], gaps: Sequence[int]) -> list[tuple[int, int]]:
+    """``(i, i + g)`` for every frame i of ``frames`` and gap g whose second frame is in ``frames``.
+
+    Ordered by the first frame, then by the gap, so the pairs of a sequence stay in frame order (contiguous
+    few-shot parts keep neighbouring frames together).
+    """
+    present = set(frames)
+    return [(f, f + g) for f in frames for g in gaps if f + g in present]
+
+
 def evenly_spaced(n_items: int, size: int | None) -> np.ndarray:
     """Indices of ``size`` items spread evenly over ``range(n_items)`` (all of them for ``None`` or ``size >= n_items``)."""
     if size is None or size >= n_items:
@@ -311,7 +333,8 @@ class FundamentalDataModule(PairDataModule):
 
     Args (beyond :class:`~geo_transfer.data.base.PairDataModule`):
         pairing: ``stereo`` (the two cameras of one frame) or ``sequential`` (one camera at frames i, i + gap).
-        frame_gap: frame distance of sequential pairs.
+        frame_gap: frame distance of sequential pairs, or a list of them (pairs i, i + g for every g, so the
+            motion, and with it F, varies more; see :func:`sequential_frame_pairs`).
         min_baseline: pairs whose cameras are closer than this (world units) are skipped at setup.
         val_size, test_size: caps on the evaluation pairs, taken evenly spaced over the pool (``None`` = all).
         correspondences: keyword arguments of :class:`~geo_transfer.data.correspondences.CorrespondenceConfig`.
@@ -329,7 +352,7 @@ class FundamentalDataModule(PairDataModule):
         self,
         *,
         pairing: str = "stereo",
-        frame_gap: int = 1,
+        frame_gap: int | Sequence[int] = 1,
         min_baseline: float = 0.0,
         val_size: int | None = None,
         test_size: int | None = None,
@@ -342,9 +365,10 @@ class FundamentalDataModule(PairDataModule):
             raise ValueError(f"data.pairing={pairing!r}: expected one of {PAIRINGS}")
         if crop not in CROPS:
             raise ValueError(f"data.crop={crop!r}: expected one of {CROPS}")
-        if int(frame_gap) < 1:
-            raise ValueError(f"data.frame_gap={frame_gap}: expected a positive number of frames")
-        self.pairing, self.frame_gap, self.min_baseline = pairing, int(frame_gap), float(min_baseline)
+        self.frame_gaps = frame_gaps(frame_gap)
+        # One gap stays a number (as in the caches and metrics written before gap lists existed).
+        frame_gap = self.frame_gaps[0] if len(self.frame_gaps) == 1 else list(self.frame_gaps)
+        self.pairing, self.frame_gap, self.min_baseline = pairing, frame_gap, float(min_baseline)
         self.val_size, self.test_size, self.crop = val_size, test_size, crop
         self.correspondence_cfg = CorrespondenceConfig.from_dict(correspondences)
         self.skipped: dict[str, int] = {}

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from geo_transfer.data.fmatrix_pairs import FundamentalDataModule, ViewPair
+from geo_transfer.data.fmatrix_pairs import FundamentalDataModule, ViewPair, sequential_frame_pairs
 from geo_transfer.data.kitti_io import read_kitti_calib, read_kitti_poses, read_kitti_times
 from geo_transfer.geometry.camera import decompose_projection, pose_to_matrix, relative_pose
 
@@ -159,10 +159,7 @@ class KittiDataModule(FundamentalDataModule):
             )
         T = pose_to_matrix(torch.from_numpy(poses))
         pairs = []
-        for f in frames:
-            g = f + self.frame_gap
-            if g not in frames:
-                break
+        for f, g in sequential_frame_pairs(frames, self.frame_gaps):
             R, t = relative_pose(T[f], T[g])
             pairs.append(
                 ViewPair(image("image_0", f), image("image_0", g), cam0[0], cam0[0], R.numpy(), t.numpy(),
