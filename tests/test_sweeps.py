@@ -183,6 +183,13 @@ EXPERIMENTS = {
     "flyingthings_grid": ("fmatrix", "FlyingThingsDataModule",
                           {"backbone": PAPER_BACKBONES, "data.n": ["2166", "1024", "512", "256", "128", "64", "32"],
                            "data.split": ["0", "1", "2"]}),
+    "kitti_sequential_grid": ("fmatrix", "KittiDataModule",
+                              {"backbone": PAPER_BACKBONES, "data.n": ["2166", "1024", "512", "256", "128", "64", "32"],
+                               "data.split": ["0", "1", "2"]}),
+    "flyingthings_sequential_grid": ("fmatrix", "FlyingThingsDataModule",
+                                     {"backbone": PAPER_BACKBONES,
+                                      "data.n": ["2166", "1024", "512", "256", "128", "64", "32"],
+                                      "data.split": ["0", "1", "2"]}),
     "freeze_grid": ("rigid", "ImagenetteDataModule",
                     {"backbone": ["clip_vitb32"], "backbone.freeze_blocks": ["0", "4", "8", "12"],
                      "data.n": ["4048", "1048", "256", "64"], "data.split": ["0", "1"]}),
@@ -219,6 +226,14 @@ def test_experiment_job_config_resolves(name, tmp_path):
 def test_kitti_grid_backbone_choice_and_flyingthings_inherit(tmp_path):
     cfg = compose(["experiment=flyingthings_grid", "backbone=clip_rn101"], tmp_path)
     assert cfg.backbone.name == "clip_rn101" and cfg.task.loss.beta == 10.0 and cfg.budget.mode == "steps"
+
+
+@pytest.mark.parametrize("name", ["kitti_sequential_grid", "flyingthings_sequential_grid"])
+def test_sequential_grids_vary_the_frame_gap_and_report_the_strong_baselines(name, tmp_path):
+    cfg = compose([f"experiment={name}"], tmp_path)
+    assert cfg.data.pairing == "sequential" and list(cfg.data.frame_gap) == [1, 2, 4]
+    assert {"sift_ransac", "sift_magsac", "eight_point", "constant", "gt"} <= set(cfg.test.baseline_names)
+    assert cfg.task.pose_metrics is True
 
 
 def test_freeze_and_ablation_settings_compose(tmp_path):

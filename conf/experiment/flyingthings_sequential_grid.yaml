@@ -1,0 +1,16 @@
+# @package _global_
+# kitti_sequential_grid on FlyingThings3D: the left camera at frames i and i + g for every g of data.frame_gap
+# (poses from camera_data.txt), the seven backbones x sizes x splits, with pose errors and AUCs beside the baselines.
+#   python train.py -m experiment=flyingthings_sequential_grid    # 7 x 7 x 3 = 147 jobs
+defaults:
+  - kitti_sequential_grid
+  - override /data: flyingthings
+  - _self_
+
+data:
+  pairing: sequential
+  frame_gap: [1, 2, 4]     # our choice; a scene has 10 frames, so 9 + 8 + 6 pairs per scene
+
+hydra:
+  sweep:
+    dir: ${paths.log_dir}/multiruns/flyingthings_sequential_grid
