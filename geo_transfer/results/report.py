@@ -16,6 +16,7 @@ import pandas as pd
 
 from geo_transfer.results.collect import GROUP_COLUMNS, RunCollection
 from geo_transfer.results.figures import plot_all
+from geo_transfer.results.headline import headline_grids
 from geo_transfer.results.select import (
     ablation_runs,
     cross_domain_runs,
@@ -121,6 +122,8 @@ def summary_markdown(df: pd.DataFrame, metric: str | None = None, status: str | 
     sections = summary_sections(df, metric)
     if not sections:
         lines += ["No completed runs to summarise.", ""]
+    for grid in headline_grids(df):  # F sweeps with pose metrics: every metric side by side, then the paper's layout
+        lines += [f"## {grid.title}", "", grid_markdown(grid.header, grid.rows), f"_{grid.caption}._", ""]
     for section in sections:
         lines += [f"## {section.title}", "", to_markdown(section.table, section.caption, section.best_within)]
     rows = _ttest_rows(ttest_table(df, metric))
@@ -138,6 +141,8 @@ def summary_markdown(df: pd.DataFrame, metric: str | None = None, status: str | 
 def summary_latex(df: pd.DataFrame, metric: str | None = None) -> str:
     """Every section as a booktabs ``table`` float (and the t-tests), ready for ``\\input``."""
     parts = ["% Tables of a geo_transfer sweep; needs \\usepackage{booktabs}.", ""]
+    for grid in headline_grids(df):
+        parts.append(grid_latex(grid.header, grid.rows, grid.caption, label="tab:" + slug("headline", grid.title)))
     for section in summary_sections(df, metric):
         parts.append(to_latex(section.table, section.caption, section.label, section.best_within))
     rows = _ttest_rows(ttest_table(df, metric))

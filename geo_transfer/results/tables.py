@@ -32,12 +32,19 @@ BASELINE_LABELS = {
     ("rigid", "constant"): "constant transform",
     (None, "constant"): "constant",
     (None, "sift_ransac"): "SIFT+RANSAC",
+    (None, "sift_ransac_full"): "SIFT+RANSAC (full res.)",
+    (None, "sift_magsac"): "SIFT+MAGSAC++",
+    (None, "sift_magsac_full"): "SIFT+MAGSAC++ (full res.)",
+    (None, "orb_ransac"): "ORB+RANSAC",
+    (None, "orb_ransac_full"): "ORB+RANSAC (full res.)",
+    (None, "eight_point"): "8-point on GT points",
     (None, "gt"): "GT floor",
     (None, "zero"): "zero transform",
 }
 # Order of the baseline rows under the backbones: the trivial predictors, the classical method,
 # then the floor set by ground-truth noise.
-_BASELINE_ORDER = ("zero", "constant", "sift_ransac", "gt")
+_BASELINE_ORDER = ("zero", "constant", "orb_ransac", "orb_ransac_full", "sift_ransac", "sift_ransac_full",
+                   "sift_magsac", "sift_magsac_full", "eight_point", "gt")
 # LaTeX specials, plus the few non-ASCII characters the labels use, so the output needs no inputenc
 _LATEX_SPECIAL = {
     **{char: "\\" + char for char in "&%$#_{}"},
@@ -48,6 +55,7 @@ _LATEX_SPECIAL = {
     "±": r"$\pm$",
     "—": "---",
     "−": "-",
+    "°": r"$^\circ$",
 }
 
 
