@@ -108,7 +108,15 @@ def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any
         "source": cfg.get("source"),
         "zero_shot": bool(cfg.get("zero_shot", False)),
         "params": model.param_counts(),
+        **skipped_pairs(d),
     }
+
+
+def skipped_pairs(described: dict[str, Any]) -> dict[str, Any]:
+    """``{"skipped_pairs": {...}}``: the pairs a data module left out at setup and why (e.g. ``degenerate``:
+    a baseline under ``data.min_baseline``, too little translation for an F or a pose direction); empty if none."""
+    counts = {k[len("skipped_"):]: v for k, v in described.items() if k.startswith("skipped_")}
+    return {"skipped_pairs": counts} if counts else {}
 
 
 def _overrides() -> list[str]:
@@ -306,7 +314,7 @@ def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, A
         task = make_task(OmegaConf.to_container(cfg.task, resolve=True))
         d = dm.describe()
         metrics = {"task": cfg.task.name, "data": d["data"], "pairing": d.get("pairing"),
-                   "backbone": None, "n_train": d["n_train"], "split": d["split"], "seed": cfg.seed}
+                   "backbone": None, "n_train": d["n_train"], "split": d["split"], "seed": cfg.seed, **skipped_pairs(d)}
         metrics["test"] = baselines_over_passes(task, dm, [cfg.baseline], cfg.test.get("passes", 1))[cfg.baseline]
     else:
         raise ValueError("evaluate.py needs ckpt_path=<checkpoint> or baseline=<name>")

@@ -127,23 +127,26 @@ def kitti_sequential(shared_data, tmp_path_factory):
 
 @pytest.mark.realdata
 def test_kitti_sequential_pose_floor_and_magsac_against_ransac(kitti_sequential):
-    out = score_baselines(FundamentalTask(), kitti_sequential, ["gt", "constant", "sift_ransac", "sift_magsac"])
+    out = score_baselines(FundamentalTask(), kitti_sequential,
+                          ["gt", "constant", "sift_ransac", "sift_magsac", "sift_ransac_full", "sift_magsac_full"])
     # The GT pose comes from poses/01.txt, the GT F from the same poses through the crop: exact up to float32.
     assert out["gt"]["rot_err_deg"] < 0.1 and out["gt"]["t_err_deg"] < 0.1
     assert out["gt"]["pose_auc@5"] == pytest.approx(1.0, abs=1e-4)
     assert out["constant"]["rot_err_deg"] > 10 * out["gt"]["rot_err_deg"]
     assert out["constant"]["t_err_deg"] > 10 * out["gt"]["t_err_deg"]
-    # MAGSAC++ is not worse than RANSAC on SED.
-    assert out["sift_magsac"]["sed"] <= out["sift_ransac"]["sed"], (out["sift_magsac"], out["sift_ransac"])
-    assert out["sift_magsac"]["failed_pairs"] == 0
+    # MAGSAC++ is not worse than RANSAC on SED, on the crops and at full resolution (same matches, same 1 px).
+    for crop in ("", "_full"):
+        magsac, ransac = out[f"sift_magsac{crop}"], out[f"sift_ransac{crop}"]
+        assert magsac["sed"] <= ransac["sed"] and magsac["failed_pairs"] == 0, (crop, magsac, ransac)
 
 
 @pytest.mark.realdata
 @pytest.mark.slow
-def test_kitti_sequential_full_resolution_magsac_against_ransac(kitti_sequential):
-    out = score_baselines(FundamentalTask(), kitti_sequential, ["sift_ransac_full", "sift_magsac_full", "orb_ransac_full"])
-    assert out["sift_magsac_full"]["sed"] <= out["sift_ransac_full"]["sed"], out
-    assert out["orb_ransac_full"]["failed_pairs"] == 0 and out["orb_ransac_full"]["sed"] < 5, out
+def test_kitti_sequential_orb_ransac(kitti_sequential):
+    out = score_baselines(FundamentalTask(), kitti_sequential, ["orb_ransac", "orb_ransac_full"])
+    assert out["orb_ransac"]["failed_pairs"] == 0 and out["orb_ransac_full"]["failed_pairs"] == 0, out
+    # ORB finds far fewer reliable matches in a 224x224 crop than in the 1241x376 frame.
+    assert out["orb_ransac_full"]["sed"] < out["orb_ransac"]["sed"], out
 
 
 def test_sequential_pairs_over_a_list_of_frame_gaps(tmp_path):
@@ -160,3 +163,16 @@ def test_sequential_pairs_over_a_list_of_frame_gaps(tmp_path):
     for bad in (0, [1, 1], [], "x"):
         with pytest.raises(ValueError, match="data.frame_gap"):
             frame_gaps(bad)
+
+
+@pytest.mark.parametrize("baseline", ["sift_magsac", "orb_ransac", "eight_point"])
+def test_new_baselines_through_evaluate(baseline, tmp_path):
+    from geo_transfer.training import evaluate
+
+    overrides = ["task=fmatrix", "data=sample", "trainer=cpu", "logger=none", "data.num_workers=0",
+                 "+data.scene.train_scenes=2", "+data.scene.val_scenes=2", "+data.scene.test_scenes=4",
+                 f"baseline={baseline}", "test.baseline_names=[constant]"]
+    m = evaluate(compose(overrides, tmp_path, config_name="eval"), overrides)
+    assert m["baseline"] == baseline and POSE_KEYS <= set(m["test"]) and m["test"]["failed_pairs"] == 0
+    constant = m["baselines"]["constant"]  # one F for random camera motions
+    assert m["test"]["sed"] < 0.5 * constant["sed"] and m["test"]["rot_err_deg"] < constant["rot_err_deg"], m
