@@ -5,7 +5,7 @@ defaults:
   - _self_
 
 ckpt_path: null            # a checkpoint written by train.py
-baseline: null             # or a baseline instead of a checkpoint: zero (rigid) | constant | gt | sift_ransac (fmatrix)
+baseline: null             # or a baseline instead of a checkpoint: zero (rigid) | constant | gt | sift_ransac | sift_magsac | orb_ransac (each also _full) | eight_point (fmatrix)
 
 hydra:
   run:

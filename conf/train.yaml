@@ -28,7 +28,7 @@ optim:
 test:
   ckpt: best               # best | last: which checkpoint is tested
   baselines: true          # score the task's baselines on the same test pairs
-  baseline_names: null     # null = zero (rigid) or constant + gt (fmatrix); add sift_ransac to any list
+  baseline_names: null     # null = zero (rigid) or constant + gt (fmatrix); add sift_ransac, sift_magsac, orb_ransac, eight_point to any list
   passes: 1                # test-time averaging over this many seeded random crops (the authors used 10; 1 = centre crop)
 
 panel_pairs: 4             # val pairs drawn in TensorBoard (0 = none)

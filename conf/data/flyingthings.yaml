@@ -8,7 +8,7 @@ letters: [A, B, C]
 # held out for validation, whole scenes, so validation shares no objects or camera path with training.
 val_scenes: 100
 pairing: stereo            # stereo: left + right of one frame (R = I, t = (-1, 0, 0)) | sequential: left at i, i + frame_gap
-frame_gap: 1
+frame_gap: 1               # pairing=sequential only; a list (e.g. [1, 2, 4]) pairs frame i with i + g for every g
 min_baseline: 0.01         # Blender units; sequential pairs whose camera moved less are skipped and counted
 # Intrinsics (not in the dataset files): 1050 px for FlyingThings3D, Monkaa and Driving 35 mm; 450 for Driving 15 mm.
 focal_px: 1050.0

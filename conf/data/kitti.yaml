@@ -8,7 +8,7 @@ val_sequences: ["06", "07", "08"]
 test_sequences: ["09"]
 frame_range: null          # [start, stop) of the frames used in every sequence; null = all (e.g. [0, 21] for a partial copy)
 pairing: stereo            # stereo (paper): image_0 + image_1 of one frame | sequential: image_0 of frames i, i + frame_gap
-frame_gap: 1               # pairing=sequential only
+frame_gap: 1               # pairing=sequential only; a list (e.g. [1, 2, 4]) pairs frame i with i + g for every g
 min_baseline: 0.1          # metres; pairs whose camera moved less (car standing still) are skipped and counted
 n: null                    # training pairs (null = the whole split)
 split: 0
