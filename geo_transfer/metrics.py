@@ -107,7 +107,7 @@ class CountOf(Metric):
         self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
 
     def update(self, flags: Tensor) -> None:
-        self.count += flags.detach().bool().sum().cpu()
+        self.count += flags.detach().bool().sum().to(self.count.device)
 
     def compute(self) -> Tensor:
         return self.count.double()
@@ -129,11 +129,13 @@ class PoseAUC(Metric):
         self.add_state("errors", default=[], dist_reduce_fx="cat")
 
     def update(self, errors: Tensor) -> None:
-        self.errors.append(errors.detach().double().flatten().cpu())
+        # on the metric's device: the states are gathered there across processes (NCCL needs CUDA tensors)
+        self.errors.append(errors.detach().double().flatten().to(self.device))
 
     def compute(self) -> Tensor:
         errors = dim_zero_cat(self.errors) if len(self.errors) else torch.zeros(0, dtype=torch.float64)
-        return torch.tensor(pose_auc(errors.numpy(), [self.threshold_deg])[0], dtype=torch.float64)
+        auc = pose_auc(errors.cpu().numpy(), [self.threshold_deg])[0]
+        return torch.tensor(auc, dtype=torch.float64, device=self.device)
 
 
 def pose_metrics(thresholds_deg=AUC_THRESHOLDS_DEG) -> dict[str, Metric]:

@@ -176,3 +176,51 @@ def test_new_baselines_through_evaluate(baseline, tmp_path):
     assert m["baseline"] == baseline and POSE_KEYS <= set(m["test"]) and m["test"]["failed_pairs"] == 0
     constant = m["baselines"]["constant"]  # one F for random camera motions
     assert m["test"]["sed"] < 0.5 * constant["sed"] and m["test"]["rot_err_deg"] < constant["rot_err_deg"], m
+
+
+@pytest.mark.slow
+def test_two_rank_pose_metrics_equal_one_process(tmp_path):
+    """The AUCs keep every error (concatenated over ranks), the means sums: both must match one process."""
+    import json
+
+    from test_ddp import SMALL, _run
+
+    overrides = ["task=fmatrix", "data=sample", "backbone=tiny_resnet", "logger=none", "data.batch_size=2",
+                 "data.num_workers=0", "trainer.enable_progress_bar=false", "+data.scene.train_scenes=4",
+                 "+data.scene.val_scenes=2", "+data.scene.test_scenes=5", *SMALL,
+                 f"paths.cache_dir={tmp_path / 'cache'}"]
+    run, single = tmp_path / "ddp", tmp_path / "single"
+    _run("train.py", [*overrides, "trainer=ddp_cpu", f"hydra.run.dir={run}"])
+    ddp = json.loads((run / "metrics.json").read_text())
+    _run("evaluate.py", ["trainer=cpu", "logger=none", f"ckpt_path={run / 'checkpoints' / 'best.ckpt'}",
+                         f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={single}"])
+    one = json.loads((single / "metrics.json").read_text())
+    for k in (*sorted(POSE_KEYS), "pose_failed", "pose_skipped_small_t"):
+        assert ddp["test"][k] == pytest.approx(one["test"][k], rel=1e-6, abs=1e-9), k
+
+
+def _auc_rank(rank: int, world: int, port: int, errors: list[float], out) -> None:
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    m = PoseAUC(10)
+    m.update(torch.tensor(errors[rank::world], dtype=torch.float64))  # uneven shards: 3 and 2 errors
+    out[rank] = float(m.compute())
+    dist.destroy_process_group()
+
+
+@pytest.mark.slow  # two spawned processes re-import torch: ~30 s on 2 cores
+def test_pose_auc_gathers_every_error_across_processes():
+    import socket
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    errors = [0.5, 7.0, math.inf, 2.0, 15.0]
+    out = mp.Manager().dict()
+    mp.spawn(_auc_rank, args=(2, port, errors, out), nprocs=2, join=True)
+    expected = pose_auc(errors, [10])[0]
+    assert out[0] == out[1] == pytest.approx(expected)
+    assert expected != pytest.approx(pose_auc(errors[0::2], [10])[0])  # one shard alone would differ
