@@ -22,7 +22,6 @@ from geo_transfer.data.images import to_uint8
 from geo_transfer.geometry.fundamental import normalize_fundamental, transform_fundamental
 from geo_transfer.geometry.image_transforms import crop_matrix, resize_matrix
 
-
 #: Feature matchers by detector name: ``(img1, img2, ratio) -> (pts1, pts2)`` in pixels of the images.
 MATCHERS = {"sift": sift_matches, "orb": orb_matches}
 #: Robust F estimators of ``cv2.findFundamentalMat`` by name.

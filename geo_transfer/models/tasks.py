@@ -16,11 +16,11 @@ from torch import Tensor, nn
 from geo_transfer.data.images import to_uint8
 from geo_transfer.geometry.rigid import denormalize_rigid, image_center, rigid_matrix
 from geo_transfer.metrics import (
+    POSE_METRIC_KEYS,
     SED,
     AlgebraicDistance,
     AngleMAEDeg,
     SampsonDistance,
-    POSE_METRIC_KEYS,
     ShiftL2Px,
     pose_metrics,
     update_pose_metrics,
