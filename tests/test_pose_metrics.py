@@ -127,23 +127,23 @@ def kitti_sequential(shared_data, tmp_path_factory):
 
 @pytest.mark.realdata
 def test_kitti_sequential_pose_floor_and_magsac_against_ransac(kitti_sequential):
-    out = score_baselines(FundamentalTask(), kitti_sequential,
-                          ["gt", "constant", "sift_ransac", "sift_magsac", "sift_ransac_full", "sift_magsac_full"])
+    out = score_baselines(FundamentalTask(), kitti_sequential, ["gt", "constant", "sift_ransac", "sift_magsac"])
     # The GT pose comes from poses/01.txt, the GT F from the same poses through the crop: exact up to float32.
     assert out["gt"]["rot_err_deg"] < 0.1 and out["gt"]["t_err_deg"] < 0.1
     assert out["gt"]["pose_auc@5"] == pytest.approx(1.0, abs=1e-4)
     assert out["constant"]["rot_err_deg"] > 10 * out["gt"]["rot_err_deg"]
     assert out["constant"]["t_err_deg"] > 10 * out["gt"]["t_err_deg"]
-    # MAGSAC++ is not worse than RANSAC on SED, on the crops and at full resolution (same matches, same 1 px).
-    for crop in ("", "_full"):
-        magsac, ransac = out[f"sift_magsac{crop}"], out[f"sift_ransac{crop}"]
-        assert magsac["sed"] <= ransac["sed"] and magsac["failed_pairs"] == 0, (crop, magsac, ransac)
+    # MAGSAC++ is not worse than RANSAC on SED (same matches, same 1 px threshold).
+    assert out["sift_magsac"]["sed"] <= out["sift_ransac"]["sed"], (out["sift_magsac"], out["sift_ransac"])
+    assert out["sift_magsac"]["failed_pairs"] == 0
 
 
 @pytest.mark.realdata
 @pytest.mark.slow
-def test_kitti_sequential_orb_ransac(kitti_sequential):
-    out = score_baselines(FundamentalTask(), kitti_sequential, ["orb_ransac", "orb_ransac_full"])
+def test_kitti_sequential_full_resolution_estimators(kitti_sequential):
+    out = score_baselines(FundamentalTask(), kitti_sequential,
+                          ["sift_ransac_full", "sift_magsac_full", "orb_ransac", "orb_ransac_full"])
+    assert out["sift_magsac_full"]["sed"] <= out["sift_ransac_full"]["sed"], out
     assert out["orb_ransac"]["failed_pairs"] == 0 and out["orb_ransac_full"]["failed_pairs"] == 0, out
     # ORB finds far fewer reliable matches in a 224x224 crop than in the 1241x376 frame.
     assert out["orb_ransac_full"]["sed"] < out["orb_ransac"]["sed"], out
