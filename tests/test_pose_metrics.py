@@ -139,6 +139,26 @@ def test_kitti_sequential_pose_floor_and_magsac_against_ransac(kitti_sequential)
 
 
 @pytest.mark.realdata
+def test_kitti_item_cameras_agree_with_an_essential_matrix_from_the_points(kitti_sequential):
+    """Independent of F: OpenCV's five-point E from the item's points and crop K gives the item's R and t."""
+    import cv2
+
+    from geo_transfer.geometry.pose import rotation_error_deg, translation_error_deg
+
+    ds = kitti_sequential.test_set
+    for i in range(0, len(ds), 5):
+        it = ds[i]
+        K, p1, p2 = it["K1"].double().numpy(), it["pts1"].double().numpy(), it["pts2"].double().numpy()
+        assert np.allclose(it["K1"], it["K2"])  # one camera (image_0) at two frames
+        cv2.setRNGSeed(0)
+        # 0.1 px: the points agree with the GT F to SED < 0.01 px^2; forward motion makes t the fragile part
+        E, _ = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.9999, 0.1)
+        _, R, t, _ = cv2.recoverPose(E[:3], p1, p2, K)
+        assert float(rotation_error_deg(torch.from_numpy(R), it["R"].double())) < 0.25, i
+        assert float(translation_error_deg(torch.from_numpy(t[:, 0]), it["t"].double())) < 3.0, i
+
+
+@pytest.mark.realdata
 @pytest.mark.slow
 def test_kitti_sequential_full_resolution_estimators(kitti_sequential):
     out = score_baselines(FundamentalTask(), kitti_sequential,
