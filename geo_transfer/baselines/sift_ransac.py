@@ -30,7 +30,7 @@ METHODS = {"ransac": cv2.FM_RANSAC, "magsac": cv2.USAC_MAGSAC}
 
 def estimate_fundamental(
     img1: np.ndarray, img2: np.ndarray, ratio: float = 0.8, threshold_px: float = 1.0, confidence: float = 0.999,
-    detector: str = "sift", method: str = "ransac", max_iters: int = 10000,
+    detector: str = "sift", method: str = "ransac", max_iters: int = 1000,
 ) -> np.ndarray | None:
     """``(3, 3)`` F with ``x2^T F x1 = 0`` from two uint8 images, or ``None`` when the estimator fails.
 
@@ -41,7 +41,7 @@ def estimate_fundamental(
         confidence: RANSAC confidence.
         detector: key of :data:`MATCHERS` (``sift`` | ``orb``).
         method: key of :data:`METHODS` (``ransac`` | ``magsac``).
-        max_iters: iteration cap of the estimator (OpenCV's default for RANSAC is 1000; 10000 for both here).
+        max_iters: iteration cap of the estimator (OpenCV's default, 1000, for every method).
     """
     if detector not in MATCHERS or method not in METHODS:
         raise ValueError(f"detector={detector!r}, method={method!r}: expected one of {sorted(MATCHERS)} and "
