@@ -55,6 +55,23 @@ NON_IDENTIFYING = (
 )
 _MAX_NAME = 200  # bytes; file systems allow 255 per path component
 
+#: Config keys that do not change a run's result, for comparing a run's stored config with a new one
+#: (resume, skip): :data:`NON_IDENTIFYING`, plus keys that follow from where the run lives or only
+#: change what is logged or shown.
+NOT_IN_RESULT = (
+    *NON_IDENTIFYING,
+    "callbacks.checkpoint.dirpath",
+    "callbacks.lr_monitor.*",
+    "logger",
+    "logger.*",
+    "trainer.log_every_n_steps",
+    "trainer.enable_model_summary",
+    "panel_pairs",
+)
+#: Trainer keys that :func:`apply_budget` derives from ``budget`` when ``budget.mode=epochs``.
+BUDGET_DERIVED = ("trainer.max_epochs", "trainer.max_steps", "trainer.check_val_every_n_epoch",
+                  "trainer.val_check_interval")
+
 
 # --- run names -------------------------------------------------------------------------------
 
@@ -144,19 +161,93 @@ def read_metrics(path: Path) -> dict | None:
     return metrics
 
 
-def prepare_run(out: Path, ckpt_dir: Path, *, force: bool = False, resume: bool = False) -> RunPlan:
+def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, Mapping) and node:
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: node}
+
+
+def config_differences(stored: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """The result-changing settings in which two resolved configs differ, as ``key: old -> new``.
+
+    Keys matching :data:`NOT_IN_RESULT` are left out, and so are the trainer keys the budget derives
+    (:data:`BUDGET_DERIVED`) when both configs train a ``budget.mode=epochs`` budget.
+    """
+    a, b = _flatten(stored), _flatten(new)
+    exclude = list(NOT_IN_RESULT)
+    if a.get("budget.mode") == "epochs" and b.get("budget.mode") == "epochs":
+        exclude += BUDGET_DERIVED
+    diffs = []
+    for key in sorted(set(a) | set(b)):
+        if any(fnmatch.fnmatchcase(key, pattern) for pattern in exclude):
+            continue
+        if a.get(key, "<absent>") != b.get(key, "<absent>"):
+            diffs.append(f"{key}: {a.get(key, '<absent>')} -> {b.get(key, '<absent>')}")
+    return diffs
+
+
+def _resumable(ckpt_dir: Path, config: Mapping | None) -> Path:
+    """The newest checkpoint in ``ckpt_dir`` that can be read, ``last.ckpt`` first, checked against ``config``.
+
+    Raises:
+        CheckpointError: no checkpoint there can be read (the message says how to start over).
+        ConfigError: the checkpoint was trained with other result-changing settings (named).
+    """
+    from geo_transfer.checkpoints import REQUESTED_KEY, load_checkpoint
+    from geo_transfer.errors import CheckpointError, ConfigError
+
+    last = ckpt_dir / LAST_CKPT
+    others = sorted((p for p in ckpt_dir.glob("*.ckpt") if p != last), key=lambda p: p.stat().st_mtime, reverse=True)
+    problems = []
+    for path in [last, *others]:
+        try:
+            ckpt = load_checkpoint(path, key="resume")
+        except CheckpointError as e:
+            log.warning("%s; trying the previous checkpoint", e)
+            problems.append(str(e))
+            continue
+        stored = ckpt.get(REQUESTED_KEY)
+        if config is not None and stored is not None:
+            diffs = config_differences(stored, config)
+            if diffs:
+                raise ConfigError(
+                    f"resume=true would continue {path}, which was trained with other settings ({'; '.join(diffs)}); "
+                    f"give the checkpoint's values to resume it, or force=true to start over with these")
+        if path != last:
+            log.warning("resuming from %s instead of the damaged %s", path.name, last.name)
+        return path
+    raise CheckpointError(f"{problems[0]}; no other checkpoint in {ckpt_dir} can be resumed from: run again with "
+                          f"force=true to train from scratch")
+
+
+def prepare_run(out: Path, ckpt_dir: Path, *, force: bool = False, resume: bool = False,
+                config: Mapping[str, Any] | None = None) -> RunPlan:
     """Decide whether a job is skipped, resumed or trained from scratch, and clean up accordingly.
 
     Args:
         out: the job's directory (``metrics.json``, ``failed.json``).
         ckpt_dir: where its checkpoints are written (``best.ckpt``, ``last.ckpt``).
         force: discard earlier results (``metrics.json``, checkpoints) and train from scratch.
-        resume: resume from ``ckpt_dir/last.ckpt`` when it exists.
+        resume: resume from ``ckpt_dir/last.ckpt`` when it exists (from the newest readable checkpoint
+            there when ``last.ckpt`` is damaged).
+        config: the new run's resolved config. A completed job whose ``metrics.json`` records another
+            config, or a checkpoint trained with another one, is refused rather than skipped or resumed
+            (:func:`config_differences` names the keys); ``force=true`` starts over.
 
     Starting from scratch removes the checkpoints of an earlier attempt: Lightning would otherwise
     write ``last-v1.ckpt`` beside a stale ``last.ckpt``, and a later resume would pick the stale one.
-    Only rank 0 touches files; every rank returns the same plan.
+    Temporary files of an interrupted checkpoint write are removed. Only rank 0 touches files; every
+    rank returns the same plan.
+
+    Raises:
+        ConfigError: the stored result or checkpoint belongs to another config.
+        CheckpointError: every checkpoint to resume from is damaged.
     """
+    from geo_transfer.errors import ConfigError
+
     metrics_path = out / METRICS_FILE
     if force:
         if is_global_zero():
@@ -164,10 +255,19 @@ def prepare_run(out: Path, ckpt_dir: Path, *, force: bool = False, resume: bool 
     else:
         metrics = read_metrics(metrics_path)
         if metrics is not None:
+            diffs = config_differences(metrics["config"], config) if config and metrics.get("config") else []
+            if diffs:
+                raise ConfigError(
+                    f"{out} already holds the result of another config ({'; '.join(diffs)}); give another run "
+                    f"directory, or force=true to discard that result and train this config")
             return RunPlan(metrics=metrics)
+    if ckpt_dir.is_dir() and is_global_zero():
+        for tmp in ckpt_dir.glob(".*.tmp"):  # left by a write that was killed (see AtomicCheckpointIO)
+            log.warning("removing %s, left by an interrupted checkpoint write", tmp)
+            tmp.unlink(missing_ok=True)
     last = ckpt_dir / LAST_CKPT
     if resume and not force and last.is_file():
-        return RunPlan(resume_from=last)
+        return RunPlan(resume_from=_resumable(ckpt_dir, config))
     stale = sorted(ckpt_dir.glob("*.ckpt")) if ckpt_dir.is_dir() else []
     if stale and is_global_zero():
         log.warning("training %s from scratch: removing %s", out, ", ".join(p.name for p in stale))
@@ -186,8 +286,12 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
         path = Path(path)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        super().save_checkpoint(checkpoint, tmp, storage_options)
-        os.replace(tmp, path)
+        try:
+            super().save_checkpoint(checkpoint, tmp, storage_options)
+            os.replace(tmp, path)
+        except BaseException:  # a failed or interrupted write leaves no temporary file behind
+            tmp.unlink(missing_ok=True)
+            raise
 
 
 # --- training budget -------------------------------------------------------------------------

@@ -21,13 +21,13 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from geo_transfer import sweeps
+from geo_transfer import sweeps, validate
 from geo_transfer.baselines import baseline_names, score_baselines
+from geo_transfer.checkpoints import CONFIG_KEY, REQUESTED_KEY, load_checkpoint
+from geo_transfer.errors import GeoTransferError
 from geo_transfer.models.module import GeoTransferModule
 
 log = logging.getLogger(__name__)
-
-CONFIG_KEY = "geo_transfer_config"
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -62,25 +62,18 @@ def build_module(cfg: DictConfig, pretrained: bool | None = None) -> GeoTransfer
     )
 
 
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint safely (``weights_only=True``: tensors and plain containers only)."""
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if CONFIG_KEY not in ckpt:
-        raise ValueError(f"{path} carries no {CONFIG_KEY!r}: it was not written by geo_transfer's train.py")
-    return ckpt
-
-
 class ConfigInCheckpoint(L.Callback):
-    """Store the resolved run config in every checkpoint, so :func:`evaluate` rebuilds exactly this model."""
+    """Store the resolved run config in every checkpoint, so :func:`evaluate` rebuilds exactly this model,
+    and the config as requested (before the run adapted it), which a resume is checked against."""
 
-    def __init__(self, cfg: DictConfig) -> None:
+    def __init__(self, cfg: DictConfig, requested: dict | None = None) -> None:
         self.config = OmegaConf.to_container(cfg, resolve=True)
+        self.requested = requested
 
     def on_save_checkpoint(self, trainer, pl_module, checkpoint: dict) -> None:
         checkpoint[CONFIG_KEY] = self.config
+        if self.requested is not None:
+            checkpoint[REQUESTED_KEY] = self.requested
 
 
 def _instantiate_all(group: DictConfig | None) -> list:
@@ -127,7 +120,15 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     """
     out = Path(cfg.paths.output_dir)
     ckpt_dir = Path(OmegaConf.select(cfg, "callbacks.checkpoint.dirpath", default=None) or out / "checkpoints")
-    plan = sweeps.prepare_run(out, ckpt_dir, force=bool(cfg.get("force")), resume=bool(cfg.get("resume")))
+    try:
+        validate.check_config(cfg, _overrides())
+    except GeoTransferError as e:
+        if not (out / sweeps.METRICS_FILE).exists():
+            _record_failure(out, cfg, e)
+        raise
+    requested = OmegaConf.to_container(cfg, resolve=True)  # before the run adapts it (budget, init_ckpt)
+    plan = sweeps.prepare_run(out, ckpt_dir, force=bool(cfg.get("force")), resume=bool(cfg.get("resume")),
+                              config=requested)
     if plan.metrics is not None:
         log.info("%s already holds metrics.json: skipped (force=true re-runs it)", out)
         return plan.metrics
@@ -136,24 +137,34 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     if sweeps.is_global_zero():
         (out / "failed.json").unlink(missing_ok=True)  # from an earlier attempt of this run
     try:
-        return _train(cfg, out, plan.resume_from)
+        return _train(cfg, out, plan.resume_from, requested)
     except BaseException as e:
-        if not isinstance(e, KeyboardInterrupt) and sweeps.is_global_zero():
-            write_json(out / "failed.json", {
-                "exception": f"{type(e).__name__}: {e}",
-                "traceback": traceback.format_exc(),
-                "overrides": _overrides(),
-                "config": OmegaConf.to_container(cfg, resolve=False),
-            })
+        if not isinstance(e, KeyboardInterrupt):
+            _record_failure(out, cfg, e)
         raise
 
 
-def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None) -> dict[str, Any]:
+def _record_failure(out: Path, cfg: DictConfig, e: BaseException) -> None:
+    """Write ``failed.json`` (rank 0; nothing when the directory cannot be written)."""
+    if not sweeps.is_global_zero():
+        return
+    try:
+        write_json(out / "failed.json", {
+            "exception": f"{type(e).__name__}: {e}",
+            "traceback": traceback.format_exc(),
+            "overrides": _overrides(),
+            "config": OmegaConf.to_container(cfg, resolve=False),
+        })
+    except OSError as err:
+        log.warning("cannot write %s: %s", out / "failed.json", err)
+
+
+def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requested: dict | None = None) -> dict[str, Any]:
     t0 = time.time()
     sweeps.check_required(cfg)
     sweeps.check_ddp_launch(cfg.trainer)
     L.seed_everything(cfg.seed, workers=True)
-    init = load_checkpoint(cfg.init_ckpt) if cfg.get("init_ckpt") else None
+    init = load_checkpoint(cfg.init_ckpt, key="init_ckpt") if cfg.get("init_ckpt") else None
     if init is not None:  # cross-domain: the source run's network, so also its input normalization
         source = sweeps.adopt_source_model(cfg, init[CONFIG_KEY])
     # Build (and so validate) data and model before anything is written or trained.
@@ -170,7 +181,7 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None) -> dict[
              f"{counts['trainable']:,}", f"{counts['total']:,}")
 
     loggers = _instantiate_all(cfg.get("logger"))
-    callbacks = [*_instantiate_all(cfg.get("callbacks")), ConfigInCheckpoint(cfg)]
+    callbacks = [*_instantiate_all(cfg.get("callbacks")), ConfigInCheckpoint(cfg, requested)]
     if not loggers:  # nothing to monitor learning rates into
         callbacks = [c for c in callbacks if not isinstance(c, L.pytorch.callbacks.LearningRateMonitor)]
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False,
@@ -192,6 +203,8 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None) -> dict[
     )
     metrics.update({"checkpoint": ckpt, "overrides": _overrides(), "run_dir": str(out.resolve()),
                     "wall_time_s": round(time.time() - t0, 2)})
+    if requested is not None:  # what a later run in this directory is compared with before it is skipped
+        metrics["config"] = requested
     for lg in loggers:
         lg.log_hyperparams(_flat_hparams(cfg), {f"hp/{k}": v for k, v in test.items()})
         lg.finalize("success")
@@ -264,22 +277,34 @@ def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
 
 
 def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
-    """The config to evaluate: the model from the checkpoint, data from the command line if given there.
+    """The config to evaluate: the model from the checkpoint, data from the checkpoint with the command
+    line's data overrides on top.
 
     ``backbone``, ``encoder``, ``task`` and ``finetune`` always come from the checkpoint, so the
-    network is exactly the trained one; ``data`` comes from the checkpoint unless an override
-    names it (``data=kitti``, ``data.n=...``); everything else (paths, trainer, test) from ``cfg``.
+    network is exactly the trained one. ``data`` is the checkpoint's, unless the command line picks
+    another data config (``data=kitti``: that config as composed); overrides of single data keys
+    (``data.n=...``, ``data.num_workers=0``) apply on top of the checkpoint's data settings.
+    Everything else (paths, trainer, test) comes from ``cfg``.
     """
     if not cfg.get("ckpt_path"):
         return cfg
     trained = OmegaConf.create(load_checkpoint(cfg.ckpt_path)[CONFIG_KEY])
     out = cfg.copy()
+    keys = [o.lstrip("+").split("=")[0] for o in overrides]
     with open_dict(out):
         for key in ("backbone", "encoder", "task", "finetune", "optim", "seed"):
             if key in trained:
                 out[key] = trained[key]
-        if not any(o.lstrip("+~").split("=")[0].split(".")[0] == "data" for o in overrides):
+        if "data" not in keys:
             out.data = trained.data
+            for key in keys:
+                if key.startswith("~data."):
+                    parent, _, leaf = key[1:].rpartition(".")
+                    node = OmegaConf.select(out, parent)
+                    if OmegaConf.is_dict(node) and leaf in node:
+                        del node[leaf]
+                elif key.startswith("data."):
+                    OmegaConf.update(out, key, OmegaConf.select(cfg, key), merge=False, force_add=True)
     return out
 
 
@@ -288,6 +313,7 @@ def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, A
     overrides = _overrides() if overrides is None else overrides
     out = Path(cfg.paths.output_dir)
     cfg = evaluation_config(cfg, overrides)
+    validate.check_config(cfg, overrides, training=False)
     L.seed_everything(cfg.seed, workers=True)
     dm = instantiate(cfg.data)
     dm.prepare_data()

@@ -13,6 +13,7 @@ ratio-test matches of a stereo pair (~85 points) and 25-30 % of a consecutive-fr
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import logging
@@ -30,6 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from geo_transfer.data.images import check_complete
 from geo_transfer.geometry.epipolar import symmetric_epipolar_error
 from geo_transfer.geometry.fundamental import normalize_fundamental, transform_fundamental
 from geo_transfer.geometry.image_transforms import resize_matrix, transform_points
@@ -105,6 +107,8 @@ def to_gray(img: np.ndarray) -> np.ndarray:
 def read_gray(path: str | Path) -> np.ndarray:
     """Read an image file at full resolution as ``(H, W)`` uint8 gray."""
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is not None:
+        check_complete(path)
     if img is None:
         if not Path(path).is_file():
             raise FileNotFoundError(f"image not found: {path}")
@@ -350,20 +354,29 @@ class CorrespondenceCache:
         return {str(k): (pts1[a:b], pts2[a:b]) for k, a, b in zip(keys, offsets[:-1], offsets[1:], strict=True)}
 
     def _write(self, group: str) -> None:
+        """Write ``group``'s entries, merged with those another run has written there since they were read.
+
+        Runs that share the cache but need different pairs each add theirs; an exclusive lock on a
+        ``.lock`` file beside the cache makes the read-merge-write of one run whole.
+        """
         path = self.path(group)
         if path is None:
             return
-        entries = self._entries(group)
-        keys = list(entries)
-        lengths = [len(entries[k][0]) for k in keys]
-        offsets = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int64)
-        cat = lambda j: np.concatenate([entries[k][j] for k in keys]) if keys else np.zeros((0, 2), np.float32)  # noqa: E731
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, keys=np.array(keys, dtype="U20"), offsets=offsets, pts1=cat(0).astype(np.float32),
-                     pts2=cat(1).astype(np.float32))
-        os.replace(tmp, path)
+        with open(path.with_name(f".{path.name}.lock"), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            entries = self._entries(group)
+            for k, v in self._read(path).items():
+                entries.setdefault(k, v)
+            keys = list(entries)
+            lengths = [len(entries[k][0]) for k in keys]
+            offsets = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int64)
+            cat = lambda j: np.concatenate([entries[k][j] for k in keys]) if keys else np.zeros((0, 2), np.float32)  # noqa: E731
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            with open(tmp, "wb") as f:
+                np.savez(f, keys=np.array(keys, dtype="U20"), offsets=offsets, pts1=cat(0).astype(np.float32),
+                         pts2=cat(1).astype(np.float32))
+            os.replace(tmp, path)
 
     def _match_chunk(self, chunk: list[PointRequest], bar: tqdm) -> list[Points]:
         # one feature memo per contiguous chunk: neighbouring pairs share images

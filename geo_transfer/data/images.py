@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,7 +17,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from PIL import Image
 from torch import Tensor
+
+from geo_transfer.errors import DataError
+
+log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 
@@ -26,15 +32,37 @@ def read_image(path: str | Path) -> np.ndarray:
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: the file exists but cannot be decoded as an image.
+        DataError: the file exists but cannot be decoded as an image, or not completely (see
+            :func:`check_complete`).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"image not found: {path}")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise ValueError(f"cannot decode image {path}: not a readable image file")
+        raise DataError(f"cannot decode image {path}: not a readable image file")
+    check_complete(path)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def check_complete(path: str | Path) -> None:
+    """Make sure the whole of an image file decodes, whatever its format.
+
+    OpenCV decodes a truncated JPEG with only a libjpeg warning, filling the missing part with gray;
+    Pillow's decoder reports it. A JPEG is decoded at 1/8 scale here (DCT scaling still reads the
+    whole compressed stream), so the check costs a fraction of the full decode.
+
+    Raises:
+        DataError: the file is truncated or damaged; the message names it.
+    """
+    try:
+        with Image.open(path) as im:
+            if im.format == "JPEG":
+                im.draft(im.mode, (max(1, im.width // 8), max(1, im.height // 8)))
+            im.load()
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as e:
+        raise DataError(f"cannot decode image {path} completely: {e} (a truncated or damaged file; "
+                        f"replace it with a complete copy)") from None
 
 
 def as_rgb_uint8(img: np.ndarray, name: str = "image") -> np.ndarray:
@@ -98,7 +126,15 @@ def build_image_array(
     if cache_dir is not None:
         path = Path(cache_dir) / f"{tag}-{cache_key(names, size=size)}.npy"
         if path.is_file():
-            return np.load(path, mmap_mode="r")
+            try:
+                cached = np.load(path, mmap_mode="r")
+            except (OSError, ValueError, EOFError) as e:  # e.g. a file cut short: rebuilt, never trusted
+                log.warning("ignoring unreadable image cache %s (%s); it will be rebuilt", path, e)
+            else:
+                if cached.shape == (len(loaders), size, size, 3) and cached.dtype == np.uint8:
+                    return cached
+                log.warning("ignoring image cache %s of shape %s %s, expected %s uint8; it will be rebuilt",
+                            path, cached.shape, cached.dtype, (len(loaders), size, size, 3))
     out = np.empty((len(loaders), size, size, 3), dtype=np.uint8)
     for i, (load, name) in enumerate(zip(loaders, names, strict=True)):
         out[i] = resize(as_rgb_uint8(load(), name), size)

@@ -38,6 +38,8 @@ from timm.data import (
 )
 from torch import Tensor, nn
 
+from geo_transfer.errors import GeoTransferError
+
 _logger = logging.getLogger(__name__)
 
 Triple = tuple[float, float, float]
@@ -139,6 +141,30 @@ BACKBONES: dict[str, BackboneSpec] = {
 
 class WeightsNotFoundError(FileNotFoundError):
     """A pretrained backbone was requested but its weight file is missing and cannot be downloaded."""
+
+
+class WeightsDownloadError(GeoTransferError):
+    """The hub answered a weight download with an error (repository or file not found, authentication,
+    server error); the message names the backbone, the repository and the fix."""
+
+
+def _download_error(name: str, spec: BackboneSpec, error: Exception) -> WeightsDownloadError:
+    """One line for a failed hub download: what failed, where, and what to do about it."""
+    from huggingface_hub.errors import EntryNotFoundError, GatedRepoError, RepositoryNotFoundError
+
+    status = getattr(getattr(error, "response", None), "status_code", None)
+    detail = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    if isinstance(error, GatedRepoError) or status in (401, 403):
+        fix = "the hub refused access: log in with `huggingface-cli login` or set HF_TOKEN, and accept the model's terms"
+    elif isinstance(error, RepositoryNotFoundError | EntryNotFoundError) or status == 404:
+        fix = ("the repository or file is not on the hub (HF_ENDPOINT="
+               f"{os.environ.get('HF_ENDPOINT', 'https://huggingface.co')}); check the endpoint or the registry entry")
+    elif status is not None and status >= 500:
+        fix = "the hub had a server error: run the download again later (weights already saved are kept)"
+    else:
+        fix = "check the network and HF_ENDPOINT, then run the download again (weights already saved are kept)"
+    return WeightsDownloadError(f"downloading weights for backbone {name!r} from {spec.source} failed: {fix} "
+                                f"[{type(error).__name__}: {detail}]")
 
 
 @dataclass
@@ -441,6 +467,11 @@ def _save_state_dict(model: nn.Module, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     # Clones give every tensor its own storage, which safetensors requires.
     save_file({k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
+    # safetensors creates the file 0600; give it the permissions of any other output (umask), so that a
+    # weights folder shared by a group stays readable to it
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, path)
 
 
@@ -473,7 +504,11 @@ def download_weights(names: list[str] | None = None, weights_dir: str | os.PathL
                                       f"download on a machine with network access and copy {path.name} into "
                                       f"{Path(weights_dir).resolve()}")
             _logger.info("%s: downloading %s", name, spec.source)
-            _save_state_dict(_library_model(spec, "hub", img_size=None), path)
+            try:
+                model = _library_model(spec, "hub", img_size=None)
+            except (OSError, RuntimeError, ValueError) as e:  # hub HTTP errors are OSErrors (requests)
+                raise _download_error(name, spec, e) from e
+            _save_state_dict(model, path)
             _logger.info("%s: saved %s", name, path)
         paths.append(path)
     return paths

@@ -1,0 +1,219 @@
+"""Checks of a composed config that run before any data is read, model built or file written.
+
+:func:`check_config` is called at the start of :func:`geo_transfer.training.train` and
+:func:`geo_transfer.training.evaluate`. Each check stops a run that could not give a right result
+with a :class:`~geo_transfer.errors.ConfigError` (or :class:`~geo_transfer.errors.DataError` for a
+directory that cannot be written) naming the key, its value and what is expected.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from geo_transfer.errors import ConfigError, DataError
+
+#: Ranges that the data module draws from and the task normalizes by: they must agree, or targets are
+#: scaled by one and metrics by the other. The task's key is the one to set; the data configs follow it.
+SHARED_RANGES = ("max_angle_deg", "max_shift_px")
+
+#: Keys under which ``+key=value`` may add entries that no config file lists: free-form groups whose
+#: receivers check their own arguments (callbacks, loggers) or take arbitrary keyword arguments
+#: (``data.scene``: the planar-scene settings of ``data=sample task=fmatrix``).
+OPEN_KEYS = ("callbacks", "logger", "data.scene", "hydra")
+
+#: ``+budget.*``: the training-budget block of the experiment configs (geo_transfer.sweeps.apply_budget).
+BUDGET_KEYS = ("mode", "epochs", "val_every_n_epochs")
+
+_CONF_DATA = Path(__file__).resolve().parents[1] / "conf" / "data"
+
+
+def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bool = True) -> None:
+    """Refuse a config that cannot give a right result, before anything is read or written.
+
+    Args:
+        cfg: the composed run config.
+        overrides: the command-line overrides (``hydra.overrides.task``); ``+key=value`` ones are
+            checked against the keys that something reads.
+        training: also check what only training uses (the training length).
+
+    Raises:
+        ConfigError: a range that data and task disagree on, an added key that nothing reads,
+            a non-integer ``data.n``, a learning rate that is not a positive number, a data set
+            that does not provide the task's pairs, or a training length of zero.
+        DataError: the run or cache directory cannot be written.
+    """
+    check_added_keys(cfg, overrides)
+    check_ranges(cfg)
+    check_numbers(cfg)
+    check_task_data(cfg)
+    if training:
+        check_training_length(cfg)
+    check_writable(cfg)
+
+
+def check_ranges(cfg: DictConfig) -> None:
+    """``data.<range>`` and ``task.<range>`` must be equal (see :data:`SHARED_RANGES`)."""
+    data, task = cfg.get("data") or {}, cfg.get("task") or {}
+    for key in SHARED_RANGES:
+        if key in data and key in task and data[key] is not None and float(data[key]) != float(task[key]):
+            raise ConfigError(
+                f"data.{key}={data[key]} disagrees with task.{key}={task[key]}: pairs would be drawn from one range "
+                f"and targets and metrics scaled by the other; set task.{key}={data[key]} instead (the data "
+                f"configs follow the task's value)")
+
+
+def check_added_keys(cfg: DictConfig, overrides: Sequence[str]) -> None:
+    """Every ``+key=value`` override must add a key that something reads (a typo would be ignored)."""
+    for override in overrides:
+        text = str(override)
+        if not text.startswith("+"):
+            continue
+        key = text.lstrip("+").split("=", 1)[0]
+        if any(key == k or key.startswith(k + ".") for k in OPEN_KEYS):
+            continue
+        parts = key.split(".")
+        if parts[0] == "trainer" and len(parts) == 2:
+            known = _init_params(cfg.trainer.get("_target_"))
+        elif parts[0] == "data" and len(parts) == 2:
+            known = _init_params(cfg.data.get("_target_"))
+        elif parts[0] == "budget" and len(parts) == 2:
+            known = set(BUDGET_KEYS)
+        else:
+            known = set()
+        if known is None or parts[-1] in known:
+            continue
+        parent = ".".join(parts[:-1])
+        node = OmegaConf.select(cfg, parent, default=None) if parent else cfg
+        siblings = sorted((known or set()) | ({str(k) for k in node.keys()} if OmegaConf.is_dict(node) else set()))
+        siblings = [s for s in siblings if s != parts[-1]]
+        close = difflib.get_close_matches(parts[-1], siblings, n=1)
+        hint = f" (did you mean {parent + '.' if parent else ''}{close[0]}?)" if close else ""
+        where = f"{parent} has " if parent else "top-level keys are "
+        raise ConfigError(
+            f"{text} adds a key that nothing reads{hint}; {where}{', '.join(siblings) or 'no such entries'}")
+
+
+def _init_params(target: str | None) -> set[str] | None:
+    """Keyword arguments that ``target``'s constructor accepts along its class hierarchy (``None``: any)."""
+    if not target:
+        return None
+    from hydra.utils import get_class
+
+    names: set[str] = set()
+    for klass in get_class(target).__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters.values()
+        names |= {p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and p.name != "self"}
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            return names
+    return None
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def check_numbers(cfg: DictConfig) -> None:
+    """``data.n`` is null or a positive integer; learning rates are positive, weight decay non-negative."""
+    n = cfg.data.get("n") if "data" in cfg else None
+    if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
+        raise ConfigError(f"data.n={n!r} is not a number of training pairs; give a positive integer, "
+                          f"or data.n=null for the whole split")
+    optim = cfg.get("optim") or {}
+    for key, lower in (("lr", "positive"), ("backbone_lr", "positive"), ("weight_decay", "non-negative")):
+        value = optim.get(key)
+        if value is None and key != "lr":
+            continue
+        ok = _is_number(value) and math.isfinite(value) and (value > 0 if lower == "positive" else value >= 0)
+        if not ok:
+            raise ConfigError(f"optim.{key}={value!r}; expected a finite {lower} number")
+
+
+def data_tasks(target: str) -> tuple[str, ...] | None:
+    """The tasks a data module class provides pairs for (``None``: it takes the task as an argument)."""
+    from hydra.utils import get_class
+
+    from geo_transfer.data.fmatrix_pairs import FundamentalDataModule
+    from geo_transfer.data.rigid_pairs import RigidDataModule
+
+    cls = get_class(target)
+    if "task" in (_init_params(target) or ()):
+        return None
+    if issubclass(cls, FundamentalDataModule):
+        return ("fmatrix",)
+    if issubclass(cls, RigidDataModule):
+        return ("rigid",)
+    return None
+
+
+def check_task_data(cfg: DictConfig) -> None:
+    """The data module must make pairs of the configured task."""
+    target = cfg.data.get("_target_") if "data" in cfg else None
+    task = cfg.task.get("name") if "task" in cfg else None
+    if not target or not task:
+        return
+    tasks = data_tasks(target)
+    if tasks is None or task in tasks:
+        return
+    fits = []
+    for path in sorted(_CONF_DATA.glob("*.yaml")):
+        t = OmegaConf.load(path).get("_target_")
+        if t and (data_tasks(t) is None or task in data_tasks(t)):
+            fits.append(f"data={path.stem}")
+    from hydra.utils import get_class
+
+    name = getattr(get_class(target), "name", target)
+    raise ConfigError(f"task={task} cannot use data={name}: it makes {' and '.join(tasks)} pairs only"
+                      + (f"; use {', '.join(fits)}" if fits else ""))
+
+
+def check_training_length(cfg: DictConfig) -> None:
+    """Refuse a run that would train zero steps yet write ``metrics.json`` like a trained one."""
+    if cfg.get("zero_shot") or (cfg.get("budget") or {}).get("mode", "steps") == "epochs":
+        return
+    trainer = cfg.get("trainer") or {}
+    steps, epochs = trainer.get("max_steps", -1), trainer.get("max_epochs", -1)
+    if steps == 0 or (steps in (-1, None) and epochs == 0):
+        key, value = ("trainer.max_steps", steps) if steps == 0 else ("trainer.max_epochs", epochs)
+        raise ConfigError(f"{key}={value} trains nothing, yet the run would write metrics.json like a trained "
+                          f"one; give a positive number, or zero_shot=true to test the untrained model")
+    if steps is not None and steps < -1:
+        raise ConfigError(f"trainer.max_steps={steps}; expected a positive number of steps (or -1: max_epochs decides)")
+
+
+def writable_dir(path: str | Path, key: str) -> None:
+    """Make sure ``path`` exists and a file can be created in it.
+
+    Raises:
+        DataError: naming ``key`` and the directory, when it cannot be created or written.
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise DataError(f"{key}={path} cannot be written ({e.strerror or e}); give a directory you can write "
+                        f"to, or fix its permissions") from None
+
+
+def check_writable(cfg: DictConfig) -> None:
+    """The run directory and the data cache directory can be written."""
+    out = OmegaConf.select(cfg, "paths.output_dir", default=None)
+    if out:
+        writable_dir(out, "run directory")
+    cache = OmegaConf.select(cfg, "data.cache_dir", default=None)
+    if cache:
+        writable_dir(cache, "data.cache_dir")
