@@ -18,6 +18,7 @@ seed: 0                    # seeds init, training order and augmentation; data s
 finetune: full             # full | head_conv (encoder convs + head) | head (head only, backbone frozen)
 init_ckpt: null            # start from the weights of this checkpoint (no optimizer state): cross-domain transfer
 resume: false              # resume an interrupted run from <run dir>/checkpoints/last.ckpt
+force: false               # discard the run directory's metrics.json and checkpoints and train again
 
 optim:
   lr: 1.0e-4               # paper: 1e-4 (6e-5 for some runs)

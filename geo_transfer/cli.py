@@ -6,6 +6,7 @@ import logging
 import sys
 from collections.abc import Callable
 
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, open_dict
 
 log = logging.getLogger("geo_transfer")
@@ -75,3 +76,25 @@ def summary(metrics: dict) -> str:
         lines += ["", f"run directory: {run_dir}  (metrics.json, checkpoints/)",
                   f"TensorBoard:   tensorboard --logdir {run_dir}/tb"]
     return "\n".join(lines)
+
+
+class CheckRunDirectory(Callback):
+    """Stop with one ``error:`` line when the run (or sweep) directory cannot be written, before Hydra
+    fails on it with a traceback (``hydra.callbacks.run_dir`` in ``conf/hydra/default.yaml``)."""
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        self._check(config.hydra.run.dir, "hydra.run.dir")
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        self._check(config.hydra.sweep.dir, "hydra.sweep.dir")
+
+    @staticmethod
+    def _check(path: str, key: str) -> None:
+        from geo_transfer.errors import DataError
+        from geo_transfer.validate import writable_dir
+
+        try:
+            writable_dir(path, key, create=False)  # created by Hydra (its timestamp may differ by a second)
+        except DataError as e:
+            print(f"error: {e}", file=sys.stderr)
+            sys.exit(2)

@@ -60,6 +60,7 @@ _MAX_NAME = 200  # bytes; file systems allow 255 per path component
 #: change what is logged or shown.
 NOT_IN_RESULT = (
     *NON_IDENTIFYING,
+    "backbone.weights_dir",
     "callbacks.checkpoint.dirpath",
     "callbacks.lr_monitor.*",
     "logger",

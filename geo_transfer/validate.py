@@ -192,16 +192,23 @@ def check_training_length(cfg: DictConfig) -> None:
         raise ConfigError(f"trainer.max_steps={steps}; expected a positive number of steps (or -1: max_epochs decides)")
 
 
-def writable_dir(path: str | Path, key: str) -> None:
-    """Make sure ``path`` exists and a file can be created in it.
+def writable_dir(path: str | Path, key: str, create: bool = True) -> None:
+    """Make sure a file can be created in directory ``path``.
+
+    Args:
+        create: create ``path`` if missing; ``False`` probes its nearest existing ancestor instead.
 
     Raises:
         DataError: naming ``key`` and the directory, when it cannot be created or written.
     """
-    path = Path(path)
+    path = Path(path).absolute()
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=path)
+        if create:
+            path.mkdir(parents=True, exist_ok=True)
+        where = path
+        while not where.exists() and where != where.parent:
+            where = where.parent
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=where)
         os.close(fd)
         os.unlink(probe)
     except OSError as e:

@@ -1,8 +1,11 @@
 """Bad input: a clear message naming what is wrong, a non-zero exit, no run left looking complete."""
 
+import json
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -83,3 +86,293 @@ def test_cli_unknown_backbone_lists_choices(tmp_path):
     r = _cli(["backbone=resnet9000"], tmp_path)
     assert r.returncode != 0
     assert "Could not find 'backbone/resnet9000'" in r.stderr and "dino_vitb16" in r.stderr
+
+
+# --- the command line, run in this process: exit code, one error line, no metrics.json -----------------------
+
+TINY_RUN = [*FAST_RIGID, "encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]", "panel_pairs=0", "data.n=8",
+            "trainer.max_steps=2", "trainer.val_check_interval=2", "+trainer.limit_val_batches=1", "test.baselines=false"]
+
+
+def _main(script, args, run_dir, monkeypatch, capsys, cache=None):
+    """Run ``script`` (train.py or evaluate.py) as the command line would, in this process; ``(exit code, stderr)``."""
+    import runpy
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("GEO_TRANSFER_CACHE", str(cache or run_dir.parent / "cache"))
+    monkeypatch.setattr(sys, "argv", [str(ROOT / script), *args, f"hydra.run.dir={run_dir}"])
+    capsys.readouterr()
+    code = 0
+    try:
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    except SystemExit as e:
+        code = e.code
+    return code, capsys.readouterr().err
+
+
+def _refused(result, pattern, run_dir):
+    code, err = result
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert code == 2, err[-3000:]
+    assert len(lines) == 1 and re.search(pattern, lines[0]), err[-3000:]
+    assert "Traceback" not in err
+    assert not (run_dir / "metrics.json").exists()
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A finished tiny run (best.ckpt and last.ckpt at step 2, metrics.json), trained once for this module."""
+    tmp = tmp_path_factory.mktemp("trained")
+    train(compose(TINY_RUN, tmp))
+    return tmp / "run"
+
+
+def _copy_run(trained, tmp_path, finished=True):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(trained, run)
+    if not finished:
+        (run / "metrics.json").unlink()
+    return run
+
+
+@pytest.mark.parametrize("fmt", ["JPEG", "png"])
+def test_truncated_image_is_named(tmp_path, monkeypatch, capsys, fmt):
+    # OpenCV decodes a JPEG cut to a third of its bytes with only a warning (its lower part gray).
+    import cv2
+    from skimage.data import astronaut
+
+    root = tmp_path / "imagenette2"
+    for split in ("train", "val"):
+        d = root / split / "n01440764"
+        d.mkdir(parents=True)
+        for i in range(4):
+            cv2.imwrite(str(d / f"ok{i}.JPEG"), astronaut()[..., ::-1])
+    cut = root / "train" / "n01440764" / f"cut.{fmt}"
+    cv2.imwrite(str(cut), astronaut()[..., ::-1])
+    cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 3])
+    assert cv2.imread(str(cut)) is not None or fmt == "png"  # the silent case this test is about
+    run = tmp_path / "run"
+    _refused(_main("train.py", ["task=rigid", "data=imagenette", *FAST_COMMON, f"data.root={root}", "data.val_size=2"],
+                   run, monkeypatch, capsys), rf"cannot decode image .*cut\.{fmt}", run)
+    assert "cut" in json.loads((run / "failed.json").read_text())["exception"]
+
+
+@pytest.mark.parametrize("override, key", [("data.max_angle_deg=45", "max_angle_deg"),
+                                           ("data.max_shift_px=16", "max_shift_px")])
+def test_data_and_task_ranges_must_agree(tmp_path, monkeypatch, capsys, override, key):
+    run = tmp_path / "run"
+    _refused(_main("train.py", [*TINY_RUN, override], run, monkeypatch, capsys),
+             rf"data\.{key}=\d+ disagrees with task\.{key}=\d+.*set task\.{key}=", run)
+
+
+def test_task_range_moves_the_data_range(tmp_path):
+    cfg = compose([*TINY_RUN, "task.max_angle_deg=45"], tmp_path)
+    assert cfg.data.max_angle_deg == 45  # one key: the data configs follow the task's
+
+
+def test_resume_with_changed_config_is_refused(trained, tmp_path, monkeypatch, capsys):
+    run = _copy_run(trained, tmp_path, finished=False)
+    line = _refused(_main("train.py", [*TINY_RUN, "resume=true", "optim.lr=0.001", "data.batch_size=2"], run,
+                          monkeypatch, capsys), r"resume=true would continue .*last\.ckpt.*force=true", run)
+    assert "optim.lr: 0.0001 -> 0.001" in line and "data.batch_size: 4 -> 2" in line
+    assert "data.num_workers" not in line  # settings that do not change the result are not compared
+    # the same settings resume (a change to the display only is fine)
+    code, err = _main("train.py", [*TINY_RUN, "resume=true", "data.num_workers=0"], run, monkeypatch, capsys)
+    assert code == 0, err[-3000:]
+    assert "resuming from" in (run / "train.log").read_text() and (run / "metrics.json").is_file()
+
+
+def test_finished_run_reused_with_another_config_is_refused(trained, tmp_path, monkeypatch, capsys):
+    run = _copy_run(trained, tmp_path)
+    before = (run / "metrics.json").read_text()
+    code, err = _main("train.py", [*TINY_RUN, "data.n=4"], run, monkeypatch, capsys)
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err[-3000:]
+    assert f"{run} already holds the result of another config (data.n: 8 -> 4)" in lines[0]
+    assert "force=true" in lines[0]
+    assert (run / "metrics.json").read_text() == before and not (run / "failed.json").exists()
+    code, err = _main("train.py", TINY_RUN, run, monkeypatch, capsys)  # the same config: skipped
+    assert code == 0 and "skipped" in (run / "train.log").read_text(), err[-3000:]
+    assert (run / "metrics.json").read_text() == before
+
+
+def test_evaluate_data_overrides_apply_on_top_of_the_checkpoint(trained, tmp_path, monkeypatch, capsys):
+    best = trained / "checkpoints" / "best.ckpt"
+    run = tmp_path / "eval"
+    code, err = _main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.num_workers=0",
+                                      "test.baselines=false"], run, monkeypatch, capsys)
+    assert code == 0, err[-3000:]
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert (metrics["data"], metrics["n_train"]) == ("sample", 8)  # the checkpoint's data, not Imagenette
+    reference = json.loads((trained / "metrics.json").read_text())["test"]
+    assert metrics["test"] == pytest.approx(reference, rel=1e-5)
+
+
+def test_evaluation_config_merges_data_overrides(trained, tmp_path):
+    from geo_transfer.training import evaluation_config
+
+    best = trained / "checkpoints" / "best.ckpt"
+    cfg = compose([f"ckpt_path={best}", "data.num_workers=3", "data.batch_size=2"], tmp_path, config_name="eval")
+    out = evaluation_config(cfg, [f"ckpt_path={best}", "data.num_workers=3", "data.batch_size=2"])
+    assert out.data._target_.endswith("SampleDataModule") and out.data.tile_stride == 128 and out.data.n == 8
+    assert (out.data.num_workers, out.data.batch_size) == (3, 2)
+    switched = evaluation_config(compose([f"ckpt_path={best}", "data=kitti"], tmp_path, config_name="eval"),
+                                 [f"ckpt_path={best}", "data=kitti"])
+    assert switched.data._target_.endswith("KittiDataModule")
+
+
+def test_added_key_with_a_typo_is_refused(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    _refused(_main("train.py", [*TINY_RUN, "+optim.backbone_lrr=0.5"], run, monkeypatch, capsys),
+             r"\+optim\.backbone_lrr=0\.5 adds a key that nothing reads \(did you mean optim\.backbone_lr\?\)", run)
+    _refused(_main("train.py", [*TINY_RUN, "+trainer.limit_train_batchez=2"], run, monkeypatch, capsys),
+             r"limit_train_batchez.*did you mean trainer\.limit_train_batches", run)
+
+
+def test_zero_training_steps_are_refused(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    _refused(_main("train.py", [*TINY_RUN, "trainer.max_steps=0"], run, monkeypatch, capsys),
+             r"trainer\.max_steps=0 trains nothing.*zero_shot=true", run)
+
+
+def test_damaged_checkpoints_are_named(trained, tmp_path, monkeypatch, capsys):
+    best = (trained / "checkpoints" / "best.ckpt").read_bytes()
+    cut, empty = tmp_path / "cut.ckpt", tmp_path / "empty.ckpt"
+    cut.write_bytes(best[: len(best) // 2])
+    empty.write_bytes(b"")
+    run = tmp_path / "eval"
+    for path, what in ((cut, "cannot be read, the file is truncated or damaged"), (empty, "the checkpoint file is empty")):
+        _refused(_main("evaluate.py", [f"ckpt_path={path}", "trainer=cpu", "logger=none"], run, monkeypatch, capsys),
+                 rf"ckpt_path={re.escape(str(path))}: {what}", run)
+    run = tmp_path / "run"
+    _refused(_main("train.py", [*TINY_RUN, f"init_ckpt={cut}"], run, monkeypatch, capsys),
+             rf"init_ckpt={re.escape(str(cut))}: cannot be read", run)
+
+
+def test_damaged_last_checkpoint_falls_back_or_says_how_to_restart(trained, tmp_path, monkeypatch, capsys):
+    run = _copy_run(trained, tmp_path, finished=False)
+    last = run / "checkpoints" / "last.ckpt"
+    last.write_bytes(last.read_bytes()[:1000])
+    code, err = _main("train.py", [*TINY_RUN, "resume=true"], run, monkeypatch, capsys)
+    assert code == 0, err[-3000:]
+    log = (run / "train.log").read_text()
+    assert "resuming from best.ckpt instead of the damaged last.ckpt" in log and (run / "metrics.json").is_file()
+    # nothing left to resume from: one line that names the file and the way out
+    other = _copy_run(trained, tmp_path / "other", finished=False)
+    for p in (other / "checkpoints").glob("*.ckpt"):
+        p.write_bytes(b"")
+    _refused(_main("train.py", [*TINY_RUN, "resume=true"], other, monkeypatch, capsys),
+             r"resume=.*last\.ckpt: the checkpoint file is empty.*no other checkpoint .* force=true", other)
+    code, err = _main("train.py", [*TINY_RUN, "resume=true", "force=true"], other, monkeypatch, capsys)
+    assert code == 0 and (other / "metrics.json").is_file(), err[-3000:]
+
+
+def test_truncated_image_cache_is_rebuilt(tmp_path, caplog):
+    import numpy as np
+
+    from geo_transfer.data.images import build_image_array
+
+    rng = np.random.default_rng(0)
+    pictures = [rng.integers(0, 256, (40, 50, 3), dtype=np.uint8) for _ in range(3)]
+    loaders, names = [lambda p=p: p for p in pictures], ["a", "b", "c"]
+    fresh = np.array(build_image_array(loaders, names, 32, None, "t"))
+    build_image_array(loaders, names, 32, tmp_path, "t")
+    (cache,) = tmp_path.glob("t-*.npy")
+    cache.write_bytes(cache.read_bytes()[: cache.stat().st_size // 2])
+    with caplog.at_level("WARNING"):
+        again = build_image_array(loaders, names, 32, tmp_path, "t")
+    assert "unreadable image cache" in caplog.text and str(cache) in caplog.text
+    assert np.array_equal(again, fresh) and cache.stat().st_size > fresh.nbytes
+
+
+def _sys_is_read_only() -> bool:
+    try:
+        Path("/sys/geo_transfer_probe").mkdir()
+    except OSError:
+        return True
+    Path("/sys/geo_transfer_probe").rmdir()
+    return False
+
+
+@pytest.mark.skipif(not _sys_is_read_only(), reason="needs a directory this user cannot write (/sys)")
+def test_unwritable_run_or_cache_directory_is_named(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    _refused(_main("train.py", [*TINY_RUN, "data.cache_dir=/sys/geo_transfer_cache"], run, monkeypatch, capsys),
+             r"data\.cache_dir=/sys/geo_transfer_cache cannot be written", run)
+    _refused(_main("train.py", TINY_RUN, Path("/sys/geo_transfer_run"), monkeypatch, capsys),
+             r"hydra\.run\.dir=/sys/geo_transfer_run cannot be written", Path("/sys/geo_transfer_run"))
+
+
+@pytest.mark.parametrize("override, pattern", [
+    ("data.n=2.5", r"data\.n=2\.5 is not a number of training pairs"),
+    ("data.n=abc", r"data\.n='abc' is not a number of training pairs"),
+    ("optim.lr=nan", r"optim\.lr=nan; expected a finite positive number"),
+    ("optim.lr=-1e-4", r"optim\.lr=-0\.0001; expected a finite positive number"),
+    ("task=fmatrix data=imagenette", r"task=fmatrix cannot use data=imagenette: it makes rigid pairs only; use .*data=kitti"),
+])
+def test_bad_values_are_named_before_any_data_is_read(tmp_path, monkeypatch, capsys, override, pattern):
+    run = tmp_path / "run"
+    args = [*FAST_COMMON, *override.split()] if override.startswith("task=") else [*TINY_RUN, override]
+    _refused(_main("train.py", args, run, monkeypatch, capsys), pattern, run)
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())  # nothing was read
+
+
+def test_pickled_checkpoint_gets_a_project_message(tmp_path, monkeypatch, capsys):
+    import argparse
+
+    import torch
+
+    path = tmp_path / "pickled.ckpt"
+    torch.save({"geo_transfer_config": {}, "state_dict": {}, "args": argparse.Namespace(lr=1)}, path)
+    run = tmp_path / "eval"
+    line = _refused(_main("evaluate.py", [f"ckpt_path={path}", "trainer=cpu", "logger=none"], run, monkeypatch, capsys),
+                    rf"ckpt_path={re.escape(str(path))}: refused, the file holds pickled Python objects", run)
+    assert "weights_only=False" not in line
+
+
+def test_runs_sharing_a_cache_keep_each_others_entries(tmp_path):
+    import numpy as np
+
+    from geo_transfer.data.correspondences import CorrespondenceCache, CorrespondenceConfig
+
+    def points(seed):
+        rng = np.random.default_rng(seed)
+        return rng.random((5, 2), dtype=np.float32), rng.random((5, 2), dtype=np.float32)
+
+    cfg = CorrespondenceConfig()
+    a, b = (CorrespondenceCache(tmp_path, "kitti", cfg, 256) for _ in range(2))
+    a._entries("00")["pair-a"] = points(1)
+    b._entries("00")["pair-b"] = points(2)  # b read the (empty) file before a wrote
+    a._write("00")
+    b._write("00")
+    merged = CorrespondenceCache(tmp_path, "kitti", cfg, 256)._entries("00")
+    assert set(merged) == {"pair-a", "pair-b"}
+    assert np.array_equal(merged["pair-a"][0], points(1)[0]) and np.array_equal(merged["pair-b"][1], points(2)[1])
+
+
+def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path, monkeypatch):
+    import torch
+
+    from geo_transfer import sweeps
+
+    ck = tmp_path / "checkpoints"
+    ck.mkdir()
+    io = sweeps.AtomicCheckpointIO()
+
+    def killed_mid_write(self, checkpoint, tmp, storage_options=None):
+        Path(tmp).write_bytes(b"trunc")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(sweeps.TorchCheckpointIO, "save_checkpoint", killed_mid_write)
+    with pytest.raises(OSError, match="disk full"):
+        io.save_checkpoint({"step": torch.tensor(1)}, ck / "last.ckpt")
+    assert not list(ck.iterdir())
+    # one left by a SIGKILL (nothing to catch it) is removed when the run starts again
+    run = _copy_run(trained, tmp_path / "again", finished=False)
+    stray = run / "checkpoints" / ".last.ckpt.99999.tmp"
+    stray.write_bytes(b"trunc")
+    plan = sweeps.prepare_run(run, run / "checkpoints", resume=True)
+    assert plan.resume_from == run / "checkpoints" / "last.ckpt" and not stray.exists()

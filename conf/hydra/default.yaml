@@ -6,3 +6,6 @@ sweep:
   subdir: ${hydra.job.num}
 job:
   chdir: false
+callbacks:
+  run_dir:                 # an unwritable run or sweep directory stops with one line naming it
+    _target_: geo_transfer.cli.CheckRunDirectory
