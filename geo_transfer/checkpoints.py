@@ -9,6 +9,7 @@ resuming compares with the new command line (:func:`geo_transfer.sweeps.config_d
 from __future__ import annotations
 
 import pickle
+import zipfile
 from pathlib import Path
 
 import torch
@@ -35,6 +36,9 @@ def load_checkpoint(path: str | Path, key: str = "ckpt_path") -> dict:
         raise CheckpointError(f"{key}={path}: checkpoint not found")
     if path.stat().st_size == 0:
         raise CheckpointError(f"{key}={path}: the checkpoint file is empty (an interrupted copy or write?)")
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive, whose directory is at the end
+        raise CheckpointError(f"{key}={path}: cannot be read, the file is truncated or damaged (not a complete "
+                              f"torch.save archive)")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:

@@ -69,8 +69,8 @@ def _job(tmp_path: Path, metrics: str | None = None, ckpts: tuple[str, ...] = ()
     ck.mkdir(parents=True)
     if metrics is not None:
         (out / "metrics.json").write_text(metrics)
-    for name in ckpts:
-        (ck / name).write_bytes(b"x")
+    for name in ckpts:  # readable checkpoints (resuming reads them) with nothing in them
+        torch.save({"geo_transfer_config": {}, "state_dict": {}}, ck / name)
     return out, ck
 
 
@@ -387,13 +387,16 @@ def test_shard_sampler_counts_every_test_item_once():
 
 
 class StopAtStep(L.Callback):
-    """Raise after optimizer step ``step`` (after the checkpoint of an earlier validation)."""
+    """Raise after optimizer step ``step`` (after the checkpoint of an earlier validation) while ``armed``
+    (the resumed run carries the same callback, so that its config is the interrupted run's)."""
+
+    armed = True
 
     def __init__(self, step: int) -> None:
         self.step = step
 
     def on_train_batch_end(self, trainer, *args) -> None:
-        if trainer.global_step == self.step:
+        if StopAtStep.armed and trainer.global_step == self.step:
             raise RuntimeError(f"interrupted after step {self.step}")
 
 
@@ -405,22 +408,27 @@ RESUMABLE = [*FAST_RIGID, *TINY, "data.n=8", "trainer.max_steps=8", "trainer.val
 
 @pytest.mark.slow
 @pytest.mark.parametrize("stop, workers", [(4, 0), (7, 1)], ids=["mid-epoch", "epoch-end"])
-def test_interrupted_run_resumes_to_the_same_metrics(tmp_path, caplog, stop, workers):
+def test_interrupted_run_resumes_to_the_same_metrics(tmp_path, caplog, monkeypatch, stop, workers):
     from geo_transfer.training import train
 
     overrides = [*RESUMABLE, f"data.num_workers={workers}"]
     reference = train(compose(overrides, tmp_path / "ref"))
-    cfg = compose(overrides, tmp_path / "int")
-    with open_dict(cfg):
-        cfg.callbacks.stop = {"_target_": f"{__name__}.StopAtStep", "step": stop}
+
+    def with_stop():
+        cfg = compose(overrides, tmp_path / "int")
+        with open_dict(cfg):
+            cfg.callbacks.stop = {"_target_": f"{__name__}.StopAtStep", "step": stop}
+        return cfg
+
     with pytest.raises(RuntimeError, match="interrupted"):
-        train(cfg)
+        train(with_stop())
     run = tmp_path / "int" / "run"
     assert (run / "failed.json").is_file() and not (run / "metrics.json").exists()
     saved = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
     assert saved["global_step"] == stop - 1  # the checkpoint of the validation before the stop
+    monkeypatch.setattr(StopAtStep, "armed", False)
     with caplog.at_level(logging.INFO, logger="geo_transfer"):
-        resumed = train(compose(overrides, tmp_path / "int"))
+        resumed = train(with_stop())
     assert f"resuming from {run / 'checkpoints' / 'last.ckpt'}" in caplog.text
     assert not (run / "failed.json").exists()
     assert resumed["test"] == reference["test"]  # exactly, on CPU

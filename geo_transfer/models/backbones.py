@@ -150,15 +150,29 @@ class WeightsDownloadError(GeoTransferError):
 
 def _download_error(name: str, spec: BackboneSpec, error: Exception) -> WeightsDownloadError:
     """One line for a failed hub download: what failed, where, and what to do about it."""
-    from huggingface_hub.errors import EntryNotFoundError, GatedRepoError, RepositoryNotFoundError
+    from huggingface_hub.errors import (
+        EntryNotFoundError,
+        GatedRepoError,
+        LocalEntryNotFoundError,
+        RepositoryNotFoundError,
+    )
 
-    status = getattr(getattr(error, "response", None), "status_code", None)
+    chain = [error]  # the libraries re-raise hub errors as their own (open_clip: FileNotFoundError)
+    while (nxt := chain[-1].__cause__ or chain[-1].__context__) is not None and len(chain) < 10:
+        chain.append(nxt)
+    status = next((s for e in chain if (s := getattr(getattr(e, "response", None), "status_code", None))), None)
+    kinds = tuple(chain)
     detail = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-    if isinstance(error, GatedRepoError) or status in (401, 403):
-        fix = "the hub refused access: log in with `huggingface-cli login` or set HF_TOKEN, and accept the model's terms"
-    elif isinstance(error, RepositoryNotFoundError | EntryNotFoundError) or status == 404:
+    auth = "log in with `huggingface-cli login` or set HF_TOKEN"
+    if any(isinstance(e, GatedRepoError) for e in kinds):
+        fix = f"the hub refused access: {auth}, and accept the model's terms on its page"
+    elif status == 404 or any(isinstance(e, RepositoryNotFoundError | EntryNotFoundError)
+                              and not isinstance(e, LocalEntryNotFoundError) for e in kinds):
         fix = ("the repository or file is not on the hub (HF_ENDPOINT="
-               f"{os.environ.get('HF_ENDPOINT', 'https://huggingface.co')}); check the endpoint or the registry entry")
+               f"{os.environ.get('HF_ENDPOINT', 'https://huggingface.co')}); check the endpoint and the registry "
+               f"entry, or {auth} if the repository is private")
+    elif status in (401, 403):
+        fix = f"the hub refused access: {auth}"
     elif status is not None and status >= 500:
         fix = "the hub had a server error: run the download again later (weights already saved are kept)"
     else:
@@ -506,7 +520,7 @@ def download_weights(names: list[str] | None = None, weights_dir: str | os.PathL
             _logger.info("%s: downloading %s", name, spec.source)
             try:
                 model = _library_model(spec, "hub", img_size=None)
-            except (OSError, RuntimeError, ValueError) as e:  # hub HTTP errors are OSErrors (requests)
+            except Exception as e:  # hub, HTTP and transport errors of three libraries: one line, never a traceback
                 raise _download_error(name, spec, e) from e
             _save_state_dict(model, path)
             _logger.info("%s: saved %s", name, path)
