@@ -168,7 +168,8 @@ def test_download_through_the_hub_protocol_with_group_permissions(tmp_path):
 @pytest.mark.parametrize("fail, fix", [
     ((401, "RepoNotFound"), r"the repository or file is not on the hub"),
     ((403, "GatedRepo"), r"log in with `huggingface-cli login` or set HF_TOKEN"),
-    ((500, None), r"server error: run the download again later"),
+    # the hub client retries server errors with a back-off (about a minute)
+    pytest.param((500, None), r"server error: run the download again later", marks=pytest.mark.slow),
 ])
 def test_hub_error_is_one_line_and_a_rerun_continues(tmp_path, fail, fix):
     files, states = _served(["tiny_resnet", "tiny_vit"])
@@ -185,7 +186,7 @@ def test_hub_error_is_one_line_and_a_rerun_continues(tmp_path, fail, fix):
         assert re.search(fix, lines[0]), lines[0]
         assert (weights / "tiny_vit.safetensors").stat().st_mtime_ns == kept  # saved files stay
         assert not (weights / "tiny_resnet.safetensors").exists() and not list(weights.glob(".*.tmp"))
-        if fail[0] != 500:
+        if fail[0] != 401:
             return
         hub.fail = None  # the re-run fetches only what is missing
         r = _download(hub, weights, ["tiny_vit", "tiny_resnet"], tmp_path)
