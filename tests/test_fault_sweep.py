@@ -43,7 +43,7 @@ def _args(base: Path, sweep_dir: Path) -> list[str]:
             "encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]", "panel_pairs=0", "test.baselines=false",
             "trainer.max_steps=12", "trainer.val_check_interval=3", "+trainer.limit_val_batches=1", "resume=true",
             f"seed={','.join(map(str, SEEDS))}", "hydra/launcher=submitit_local", f"hydra.sweep.dir={sweep_dir}",
-            "hydra.sweep.subdir=${run_name:${hydra.overrides.task}}"]
+            "hydra.sweep.subdir='${run_name:${hydra.overrides.task}}'"]
 
 
 def _sweep(args: list[str], cache: Path) -> subprocess.Popen:
