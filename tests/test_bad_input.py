@@ -36,7 +36,8 @@ def test_data_root_without_the_layout(tmp_path):
            r"has no train/ and val/ folders")
 
 
-def test_unreadable_image_is_named(tmp_path):
+def _imagenette(tmp_path):
+    """A small imagenette2-layout folder: four copies of one photo in train/ and val/ of one class."""
     import cv2
     from skimage.data import astronaut
 
@@ -46,6 +47,11 @@ def test_unreadable_image_is_named(tmp_path):
         d.mkdir(parents=True)
         for i in range(4):
             cv2.imwrite(str(d / f"ok{i}.JPEG"), astronaut()[..., ::-1])
+    return root
+
+
+def test_unreadable_image_is_named(tmp_path):
+    root = _imagenette(tmp_path)
     (root / "train" / "n01440764" / "broken.JPEG").write_bytes(b"not a jpeg at all")
     _fails(["task=rigid", "data=imagenette", *FAST_COMMON, f"data.root={root}", "data.val_size=2"], tmp_path, ValueError,
            r"cannot decode image .*broken\.JPEG")
@@ -144,12 +150,7 @@ def test_truncated_image_is_named(tmp_path, monkeypatch, capsys, fmt):
     import cv2
     from skimage.data import astronaut
 
-    root = tmp_path / "imagenette2"
-    for split in ("train", "val"):
-        d = root / split / "n01440764"
-        d.mkdir(parents=True)
-        for i in range(4):
-            cv2.imwrite(str(d / f"ok{i}.JPEG"), astronaut()[..., ::-1])
+    root = _imagenette(tmp_path)
     cut = root / "train" / "n01440764" / f"cut.{fmt}"
     cv2.imwrite(str(cut), astronaut()[..., ::-1])
     cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 3])
