@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from geo_transfer import sweeps
 from geo_transfer.baselines import baseline_names, score_baselines
+from geo_transfer.models.backbones import weights_record
 from geo_transfer.models.module import GeoTransferModule
 
 log = logging.getLogger(__name__)
@@ -108,6 +109,8 @@ def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any
         "source": cfg.get("source"),
         "zero_shot": bool(cfg.get("zero_shot", False)),
         "params": model.param_counts(),
+        # backbone.pretrained as configured, and the file (path, sha256) the backbone weights were read from
+        "weights": {"pretrained": bool(cfg.backbone.get("pretrained", False)), **weights_record(model.backbone)},
     }
 
 

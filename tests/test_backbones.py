@@ -24,6 +24,7 @@ from safetensors.torch import save_file
 from geo_transfer.models import backbones as bb
 from geo_transfer.models.backbones import (
     BACKBONES,
+    PACKAGED_WEIGHTS,
     PAPER_BACKBONES,
     Backbone,
     BackboneSpec,
@@ -508,7 +509,10 @@ def test_registry_matches_library_metadata(name):
         cfg = timm.models.get_pretrained_cfg(spec.model_id)
         assert cfg is not None, f"timm has no pretrained cfg {spec.model_id}"
         lib_mean, lib_std = cfg.mean, cfg.std
-        assert spec.source == f"hf-hub:{cfg.hf_hub_id}"
+        if name in PACKAGED_WEIGHTS:  # weights from an installed package, not the hub
+            assert spec.source.startswith(f"package:{PACKAGED_WEIGHTS[name].distribution}")
+        else:
+            assert spec.source == f"hf-hub:{cfg.hf_hub_id}"
     else:
         cfg = open_clip.get_pretrained_cfg(spec.model_id, spec.pretrained_tag)
         assert cfg, f"open_clip has no {spec.model_id}/{spec.pretrained_tag}"
