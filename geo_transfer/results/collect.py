@@ -49,6 +49,7 @@ ID_COLUMNS = (
     "source",
     "target",
     "zero_shot",
+    "pretrained",
 )
 #: Columns that describe how a backbone was trained; runs of one comparison share them.
 SETTING_COLUMNS = ("freeze_blocks", "frozen", "finetune", "inputs", "features")
@@ -224,6 +225,8 @@ def metrics_row(record: Any, run_dir: Path) -> dict[str, Any]:
         "source": source,
         "target": record["data"] if source is not None else None,
         "zero_shot": bool(record.get("zero_shot") or False),
+        # backbone.pretrained as configured (None in records written before it was recorded)
+        "pretrained": _mapping(record.get("weights"), "weights", where).get("pretrained"),
     }
     for prefix, block in (("test", record["test"]), ("val_best", record.get("val_best"))):
         for name, value in _mapping(block, prefix, where).items():
