@@ -110,7 +110,8 @@ def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any
         "zero_shot": bool(cfg.get("zero_shot", False)),
         "params": model.param_counts(),
         # backbone.pretrained as configured, and the file (path, sha256) the backbone weights were read from
-        "weights": {"pretrained": bool(cfg.backbone.get("pretrained", False)), **weights_record(model.backbone)},
+        "weights": {"pretrained": bool(cfg.backbone.get("pretrained", False)),
+                    **weights_record(model.backbone, cfg.get("init_ckpt") or cfg.get("ckpt_path"))},
     }
 
 

@@ -608,14 +608,19 @@ def convert_packaged_weights(name: str, weights_dir: str | os.PathLike) -> Path:
     return path
 
 
-def weights_record(backbone: Backbone) -> dict[str, str | None]:
+def weights_record(backbone: Backbone, checkpoint: str | os.PathLike | None = None) -> dict[str, str | None]:
     """Where a backbone's weights came from, for ``metrics.json``.
+
+    Args:
+        backbone: the built backbone.
+        checkpoint: a training checkpoint the whole network was then loaded from (cross-domain ``init_ckpt``,
+            evaluation ``ckpt_path``); it is the weights' source instead of the backbone's own file.
 
     Returns:
         ``{"file", "sha256"}``, plus ``"converted_from"`` and its ``"converted_from_sha256"`` for
         weights converted from a package. ``file`` and ``sha256`` are None for a random initialization.
     """
-    path = getattr(backbone, "weights_file", None)
+    path = checkpoint if checkpoint is not None else getattr(backbone, "weights_file", None)
     record: dict[str, str | None] = {"file": str(Path(path).resolve()) if path else None,
                                      "sha256": sha256_of(path) if path else None}
     if path and str(path).endswith(".safetensors"):

@@ -52,7 +52,7 @@ ID_COLUMNS = (
     "pretrained",
 )
 #: Columns that describe how a backbone was trained; runs of one comparison share them.
-SETTING_COLUMNS = ("freeze_blocks", "frozen", "finetune", "inputs", "features")
+SETTING_COLUMNS = ("freeze_blocks", "frozen", "finetune", "inputs", "features", "pretrained")
 #: Columns after the metric columns.
 TAIL_COLUMNS = ("params_total", "wall_time_s", "overrides", "run_dir")
 #: Key columns that identify one comparison (one table, one learning-curve figure).

@@ -1,4 +1,4 @@
-"""Figures of a sweep: learning curves, size bars, freeze grid, cross-domain transfer, ablation maps.
+"""Figures of a sweep: learning curves (per backbone and per initialization), size bars, freeze grid, cross-domain transfer, ablation maps.
 
 Every function takes the tidy run table, writes PNGs (and PDFs with ``pdf=True``) into ``out_dir``
 and returns the paths written; when the table lacks the runs a figure needs it prints why and
@@ -40,10 +40,12 @@ from geo_transfer.results.select import (
     freeze_runs,
     group_title,
     groups,
+    in_domain,
     main_runs,
     metric_groups,
     select,
     slug,
+    varying,
 )
 from geo_transfer.results.tables import baseline_label, baseline_order, format_mean_std
 
@@ -314,12 +316,50 @@ def plot_ablation(
     return paths
 
 
+def plot_init_curves(
+    df: pd.DataFrame, out_dir: str | os.PathLike, metric: str | Sequence[str] | None = None, pdf: bool = False
+) -> list[Path]:
+    """Metric vs training size (log x), one line per initialization: pretrained (solid) and random (dashed).
+
+    The paper's question in one figure: how much pretrained features help at each training size. Drawn over the
+    in-domain runs of backbones trained both ways with otherwise equal settings; one figure per (task, data,
+    pairing, metric), ``metric=None`` draws every test metric; baselines as horizontal lines.
+    """
+    others = [c for c in SETTING_COLUMNS if c != "pretrained"]
+    runs = varying(in_domain(df), ["pretrained"], [*GROUP_COLUMNS, "backbone", *others])
+    if runs.empty:
+        return _skip("init curves", "no backbone trained both pretrained and from a random initialization")
+    styles = backbone_styles(df)
+    paths: list[Path] = []
+    for keys, rows in groups(runs, GROUP_COLUMNS):
+        names = [metric] if isinstance(metric, str) else list(metric or test_metrics(rows))
+        for name in names:
+            column = f"test_{name}"
+            if column not in rows or rows[column].isna().all():
+                _skip(f"init curve {group_title(keys)}", f"no values of {name}")
+                continue
+            fig, (ax,) = _figure(1, width=5.6)
+            for (backbone, pretrained), curve in rows.groupby(["backbone", "pretrained"]):
+                label = f"{backbone}, {'pretrained' if pretrained else 'random init'}"
+                _curve(ax, curve, "n_train", column, label=label, color=styles[backbone]["color"],
+                       ls="-" if pretrained else "--")
+            for i, baseline in enumerate(baseline_order(baseline_names(rows, name))):
+                ax.axhline(baseline_values(rows, baseline, name).mean(), color="0.35", lw=1.2,
+                           ls=_BASELINE_STYLES[i % len(_BASELINE_STYLES)], label=baseline_label(baseline, keys["task"]))
+            _size_axis(ax, rows["n_train"])
+            ax.set(ylabel=name, title=group_title(keys))
+            _legend(ax, title="solid: pretrained, dashed: random init")
+            paths += _save(fig, out_dir, slug("init", *keys.values(), name), pdf)
+    return paths
+
+
 def plot_all(
     df: pd.DataFrame, out_dir: str | os.PathLike, metric: str | None = None, pdf: bool = False
 ) -> dict[str, list[Path]]:
     """Every figure of this module; ``{figure kind: paths}`` (learning curves for every metric)."""
     return {
         "learning_curves": plot_learning_curves(df, out_dir, None, pdf),
+        "init_curves": plot_init_curves(df, out_dir, None, pdf),
         "size_bars": plot_size_bars(df, out_dir, metric, pdf),
         "freeze_grid": plot_freeze_grid(df, out_dir, metric, pdf),
         "cross_domain": plot_cross_domain(df, out_dir, metric, pdf),

@@ -1,0 +1,55 @@
+# @package _global_
+# The paper's question for the F task, in miniature, on one machine with no network: EfficientNet-Lite0 pretrained
+# (ImageNet weights from its package) vs the same network randomly initialised, x a few training sizes, on the
+# embedded planar two-view scenes (data=sample). Then the paper-style figure, error vs training size, one line
+# per initialization (init_*.png):
+#   python train.py -m experiment=transfer_mini                  # 2 inits x 3 sizes = 6 jobs, one after another
+#   python -m geo_transfer.results outputs/multiruns/transfer_mini --out outputs/transfer_mini_results
+# On the KITTI slice instead: data=kitti data.root=<...> (conf/data/kitti.yaml). The same budget, seed and
+# freezing for both inits; every setting the comparison relies on is written here.
+defaults:
+  - rigid_grid             # the shared sweep protocol: fixed job directories, resume, budget
+  - override /data: sample
+  - override /task: fmatrix
+  - override /backbone: efficientnet_lite0
+  - override /trainer: cpu
+  - override /logger: none
+  - override /callbacks: default   # a fixed step budget, no early stopping
+  - _self_
+
+seed: 0
+finetune: full
+backbone:
+  freeze_blocks: 4         # stem + 4 of 7 stages fixed for both inits (as in the demo)
+optim:
+  lr: 1.0e-3               # paper: 1e-4 over 3000 steps; 10x here for the short budget
+task:
+  monitor: val/sed
+budget:
+  mode: steps
+data:
+  split: 0
+  batch_size: 8
+  num_workers: 1
+  scene:                   # planar-scene pools: the largest size below uses the whole training pool
+    train_scenes: 256
+    val_scenes: 16
+    test_scenes: 32
+trainer:
+  max_steps: 150
+  val_check_interval: 50
+  enable_progress_bar: false
+test:
+  ckpt: best               # best val SED, as the paper's protocol
+panel_pairs: 0
+
+hydra:
+  sweep:
+    dir: ${paths.log_dir}/multiruns/transfer_mini
+    subdir: ${run_name:${hydra.overrides.task}}
+  sweeper:
+    params:
+      backbone: efficientnet_lite0
+      backbone.pretrained: true,false
+      data.n: 16,64,256
+      data.split: 0
