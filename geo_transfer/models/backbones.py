@@ -30,7 +30,7 @@ import os
 import re
 import socket
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlparse
@@ -479,7 +479,7 @@ class PackagedWeights:
     distribution: str
     module: str
     file: str
-    key_map: object
+    key_map: Callable[[Sequence[str], nn.Module], dict[str, str]]
 
 
 # efficientnet_pytorch names inside one block -> timm names, by role. A depthwise-separable block (the first stage,

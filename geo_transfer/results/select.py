@@ -48,7 +48,7 @@ def in_domain(df: pd.DataFrame) -> pd.DataFrame:
 
 def setting_key(df: pd.DataFrame, columns: Sequence[str] = SETTING_COLUMNS) -> pd.Series:
     """One string per row naming its training setting (freeze, fine-tuning, encoder), NA-safe."""
-    return df[list(columns)].astype(str).agg("|".join, axis=1)
+    return df[list(columns)].map(str).agg("|".join, axis=1)
 
 
 def main_runs(df: pd.DataFrame, group: Sequence[str] = GROUP_COLUMNS) -> pd.DataFrame:
