@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP) ## create .venv and install the project with its dev extras
 
-demo: $(STAMP) ## the main job on the embedded default: rigid task on scikit-image photos, CPU, a few minutes
+demo: $(STAMP) ## the paper's question in miniature: pretrained vs random-init EfficientNet-Lite0, rigid task, CPU, ~6 min
 	HF_HUB_OFFLINE=1 $(PYTHON) train.py experiment=demo $(ARGS)
 
 test: $(STAMP) ## fast tests (real-data tests included when ../shared/data exists; skipped otherwise)

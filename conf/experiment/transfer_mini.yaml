@@ -29,6 +29,7 @@ budget:
   mode: steps
 data:
   split: 0
+  n_splits: 1              # one split: the largest size uses the whole training pool
   batch_size: 8
   num_workers: 1
   scene:                   # planar-scene pools: the largest size below uses the whole training pool
