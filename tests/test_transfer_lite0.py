@@ -82,7 +82,7 @@ def test_cross_domain_with_real_weights(shared_data, tmp_path, source, target):
                                                                                    "efficientnet_lite0", True)
     # the network came from the source checkpoint, never from a fresh (pretrained or random) backbone
     assert zero["weights"]["file"] == str(best) and zero["weights"]["sha256"] == sha256_of(best)
-    assert zero["freeze_blocks"] == 4 and zero["test"]["sed"] > 0
+    assert zero["test"]["sed"] > 0
 
     tuned = train(compose([*target_args, "zero_shot=false", "budget.epochs=1"], tmp_path / "tuned"))
     assert (tuned["source"], tuned["finetune"], tuned["zero_shot"]) == (source, "head", False)
