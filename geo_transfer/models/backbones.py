@@ -601,8 +601,10 @@ def convert_packaged_weights(name: str, weights_dir: str | os.PathLike) -> Path:
     path = _weights_path(name, weights_dir)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    # One metadata entry, naming the source inside its package: safetensors writes several in no fixed order,
+    # and an absolute path differs between machines; either would change the file's sha256.
     save_file({k: v.contiguous().clone() for k, v in converted.items()}, str(tmp),
-              metadata={"converted_from": str(src_path), "converted_from_sha256": sha256_of(src_path)})
+              metadata={"converted_from": f"{pkg.distribution}/{pkg.file} sha256={sha256_of(src_path)}"})
     os.replace(tmp, path)
     _logger.info("%s: converted %s into %s", name, src_path, path)
     return path
@@ -617,7 +619,7 @@ def weights_record(backbone: Backbone, checkpoint: str | os.PathLike | None = No
             evaluation ``ckpt_path``); it is the weights' source instead of the backbone's own file.
 
     Returns:
-        ``{"file", "sha256"}``, plus ``"converted_from"`` and its ``"converted_from_sha256"`` for
+        ``{"file", "sha256"}``, plus ``"converted_from"`` (``<distribution>/<file in package> sha256=<hex>``) for
         weights converted from a package. ``file`` and ``sha256`` are None for a random initialization.
     """
     path = checkpoint if checkpoint is not None else getattr(backbone, "weights_file", None)
@@ -628,7 +630,8 @@ def weights_record(backbone: Backbone, checkpoint: str | os.PathLike | None = No
 
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
-        record.update({k: meta[k] for k in ("converted_from", "converted_from_sha256") if k in meta})
+        if "converted_from" in meta:
+            record["converted_from"] = meta["converted_from"]
     return record
 
 
