@@ -25,6 +25,7 @@ from geo_transfer import sweeps, validate
 from geo_transfer.baselines import baseline_names, score_baselines
 from geo_transfer.checkpoints import CONFIG_KEY, REQUESTED_KEY, load_checkpoint
 from geo_transfer.errors import GeoTransferError
+from geo_transfer.models.backbones import weights_record
 from geo_transfer.models.module import GeoTransferModule
 
 log = logging.getLogger(__name__)
@@ -101,6 +102,9 @@ def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any
         "source": cfg.get("source"),
         "zero_shot": bool(cfg.get("zero_shot", False)),
         "params": model.param_counts(),
+        # backbone.pretrained as configured, and the file (path, sha256) the backbone weights were read from
+        "weights": {"pretrained": bool(cfg.backbone.get("pretrained", False)),
+                    **weights_record(model.backbone, cfg.get("init_ckpt") or cfg.get("ckpt_path"))},
         **skipped_pairs(d),
     }
 
