@@ -141,7 +141,7 @@ start() {
 
   running slurmdbd || slurmdbd
   wait_for 30 slurmdbd sacctmgr -n list cluster
-  [[ " $(sacctmgr -n list cluster format=cluster) " == *" $CLUSTER "* ]] || sacctmgr -i add cluster "$CLUSTER" >/dev/null
+  [[ " $(sacctmgr -n -P list cluster format=cluster | tr "\n" " ") " == *" $CLUSTER "* ]] || sacctmgr -i add cluster "$CLUSTER" >/dev/null
 
   running slurmctld || slurmctld
   running slurmd || slurmd
