@@ -17,7 +17,8 @@ defaults:
 seed: 0                    # seeds init, training order and augmentation; data subsets use data.subset_seed
 finetune: full             # full | head_conv (encoder convs + head) | head (head only, backbone frozen)
 init_ckpt: null            # start from the weights of this checkpoint (no optimizer state): cross-domain transfer
-resume: false              # resume an interrupted run from <run dir>/checkpoints/last.ckpt
+resume: true               # resume an interrupted run from <run dir>/checkpoints/last.ckpt (its last validation)
+sweep_name: null           # -m sweeps: the sweep's directory name (null: from its command-line overrides)
 
 optim:
   lr: 1.0e-4               # paper: 1e-4 (6e-5 for some runs)

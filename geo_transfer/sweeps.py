@@ -32,7 +32,7 @@ from typing import Any
 
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from lightning.pytorch.utilities import rank_zero_only
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,7 @@ LAST_CKPT = "last.ckpt"
 #: stored, loader throughput, display, and the skip/resume switches themselves.
 NON_IDENTIFYING = (
     "experiment",
+    "sweep_name",
     "force",
     "resume",
     "paths.*",
@@ -100,11 +101,39 @@ def _run_name_resolver(overrides: Any) -> str:
     return run_name(list(OmegaConf.to_container(overrides) if OmegaConf.is_config(overrides) else overrides))
 
 
-# ``hydra.sweep.subdir: ${run_name:${hydra.overrides.task}}`` in the experiment configs. Registered on
-# import; train.py imports this module (through geo_transfer.training) before Hydra resolves the
-# job directory, in the launching process and in every launcher worker.
-if not OmegaConf.has_resolver("run_name"):
-    OmegaConf.register_new_resolver("run_name", _run_name_resolver)
+def sweep_dir_name(sweep_name: Any, overrides: Any) -> str:
+    """The directory name of a whole sweep: ``sweep_name`` when given, else the :func:`run_name` of
+    the sweep's command-line overrides (``backbone=tiny_resnet,tiny_vit,data.n=8``), so running the
+    same command again finds the same job directories."""
+    if sweep_name not in (None, ""):
+        name = str(sweep_name)
+        if "/" in name or os.sep in name or name in (".", ".."):
+            raise ValueError(f"sweep_name={name!r} must be one directory name, without '/'")
+        return name
+    return _run_name_resolver(overrides)
+
+
+def uses_gpu(accelerator: Any) -> bool:
+    """Whether a Trainer with this ``trainer.accelerator`` runs on GPUs where it finds them
+    (``auto``, ``gpu``, ``cuda``); ``cpu`` and the rest do not."""
+    return str(accelerator).lower() in ("auto", "gpu", "cuda")
+
+
+def _if_gpu(accelerator: Any, on_gpu: Any, on_cpu: Any) -> Any:
+    return on_gpu if uses_gpu(accelerator) else on_cpu
+
+
+# ``hydra.sweep.subdir: ${run_name:${hydra.overrides.task}}`` in the experiment configs,
+# ``${sweep_dir_name:...}`` in conf/hydra/default.yaml and ``${if_gpu:${trainer.accelerator},a,b}``
+# in conf/hydra/launcher/slurm.yaml. Registered on import; train.py imports this module (through
+# geo_transfer.training) before Hydra resolves the job directory, in the launching process and in
+# every launcher worker.
+# ``sweep_dir_name`` is cached like Hydra's ``now``: a job's config takes over the launching config's
+# cache (``load_sweep_config``), so every job gets the sweep's directory, not one named by its own overrides.
+for _name, _fn, _cache in (("run_name", _run_name_resolver, False), ("sweep_dir_name", sweep_dir_name, True),
+                           ("if_gpu", _if_gpu, False)):
+    if not OmegaConf.has_resolver(_name):
+        OmegaConf.register_new_resolver(_name, _fn, use_cache=_cache)
 
 
 # --- skip, resume or start afresh ------------------------------------------------------------
@@ -344,3 +373,52 @@ def check_ddp_launch(
             "re-run the whole sweep in every rank. Use hydra/launcher=slurm (tasks_per_node = trainer.devices), "
             "or trainer.strategy=ddp_spawn for a local sweep, or run the job on its own without -m."
         )
+
+
+# --- completed jobs before submission --------------------------------------------------------
+
+
+def split_completed(
+    config: DictConfig, config_loader: Any, job_overrides: Sequence[Sequence[str]], initial_job_idx: int = 0
+) -> tuple[list[int], dict[int, Path]]:
+    """Which jobs of a sweep batch still have to run, decided in the launching process.
+
+    A job whose directory already holds a readable ``metrics.json`` (and that is not run with
+    ``force=true``) is completed: launchers that call this (``hydra/launcher=slurm``,
+    ``submitit_local``) do not submit it, so it costs no cluster time. The job directory is
+    ``hydra.sweep.dir / hydra.sweep.subdir`` of the job's composed config. When the subdir depends
+    on the job's number (``${hydra.job.num}``), numbers shift once jobs are left out, so nothing is
+    left out: every job is submitted and skips itself (:func:`prepare_run`).
+
+    Args:
+        config: the sweep's config (the launcher's ``self.config``, with its ``hydra`` node).
+        config_loader: Hydra's config loader (``hydra_context.config_loader``).
+        job_overrides: the overrides of each job of the batch.
+        initial_job_idx: the number of the batch's first job.
+
+    Returns:
+        ``(pending, completed)``: indices into ``job_overrides`` of the jobs to submit, and
+        ``{index: job directory}`` of the completed ones.
+    """
+    from hydra.core.hydra_config import HydraConfig
+
+    pending: list[int] = []
+    completed: dict[int, Path] = {}
+    try:
+        for i, overrides in enumerate(job_overrides):
+            job = config_loader.load_sweep_config(config, list(overrides))
+            dirs = []
+            for num in (initial_job_idx + i, initial_job_idx + i + 1):  # the second shows a num-dependent subdir
+                with read_write(job.hydra.job), open_dict(job.hydra.job):
+                    job.hydra.job.num = num
+                HydraConfig.instance().set_config(job)
+                dirs.append(Path(str(job.hydra.sweep.dir)) / str(job.hydra.sweep.subdir))
+            if dirs[0] != dirs[1]:
+                return list(range(len(job_overrides))), {}
+            if not job.get("force") and read_metrics(dirs[0] / METRICS_FILE) is not None:
+                completed[i] = dirs[0]
+            else:
+                pending.append(i)
+    finally:
+        HydraConfig.instance().set_config(config)
+    return pending, completed

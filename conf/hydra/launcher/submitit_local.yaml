@@ -2,7 +2,7 @@
 # to try a sweep before submitting it. Every job of the sweep starts at once as its own process;
 # its stdout/stderr go to <sweep dir>/.submitit/<job id>/.
 #   python train.py -m experiment=mini_study hydra/launcher=submitit_local
-_target_: hydra_plugins.hydra_submitit_launcher.submitit_launcher.LocalLauncher
+_target_: hydra_plugins.geo_transfer_launcher.skip_completed.SkipCompletedLocalLauncher  # completed jobs are not started
 submitit_folder: ${hydra.sweep.dir}/.submitit/%j
 timeout_min: 120           # a job still running after this is killed (it resumes when the sweep is re-run)
 cpus_per_task: null

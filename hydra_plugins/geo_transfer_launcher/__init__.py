@@ -1,0 +1,1 @@
+"""geo_transfer's Hydra launcher plugins (see skip_completed.py)."""
