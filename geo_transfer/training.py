@@ -137,8 +137,13 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         (out / "failed.json").unlink(missing_ok=True)  # from an earlier attempt of this run
     try:
         return _train(cfg, out, plan.resume_from)
+    except (KeyboardInterrupt, SystemExit) as e:
+        # Not a failure: interrupted, or (SystemExit) stopped by submitit after requeueing a job that hit its
+        # time limit or was preempted. No failed.json: the results list the job as incomplete until it resumes.
+        log.warning("run %s interrupted (%s): re-running it resumes from its last validation", out, type(e).__name__)
+        raise
     except BaseException as e:
-        if not isinstance(e, KeyboardInterrupt) and sweeps.is_global_zero():
+        if sweeps.is_global_zero():
             write_json(out / "failed.json", {
                 "exception": f"{type(e).__name__}: {e}",
                 "traceback": traceback.format_exc(),
@@ -242,8 +247,11 @@ def _test_checkpoint(cfg: DictConfig, trainer: L.Trainer) -> str | None:
     if cfg.get("zero_shot") or trainer.checkpoint_callback is None or trainer.fast_dev_run:
         return None
     cb = trainer.checkpoint_callback
-    path = cb.best_model_path if cfg.test.ckpt == "best" else cb.last_model_path
-    return path or cb.last_model_path or None
+    # last.ckpt: from the checkpoint callback without a monitor (conf/callbacks/default.yaml `last`)
+    last = next((c.best_model_path for c in trainer.checkpoint_callbacks if c.monitor is None and c.best_model_path),
+                None) or cb.last_model_path
+    path = cb.best_model_path if cfg.test.ckpt == "best" else last
+    return path or last or None
 
 
 def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:

@@ -1,0 +1,72 @@
+"""``last.ckpt`` is written at every validation, whatever the best-checkpoint policy, so a resumed run
+continues from its last validation (conf/callbacks/default.yaml: a second ModelCheckpoint without monitor)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import open_dict
+
+from conftest import FAST_RIGID, compose
+
+# 8 pairs at batch 4: 2 steps per epoch, 40 steps, a validation every 4 steps (mid-epoch and at epoch ends).
+# The best checkpoint is chosen by `step` (mode min): the first validation stays the best, so the best
+# policy saves once, at step 4, and never again; last.ckpt must follow every validation regardless.
+RUN = [*FAST_RIGID, "encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]", "panel_pairs=0", "data.n=8",
+       "trainer.max_steps=40", "trainer.val_check_interval=4", "+trainer.limit_val_batches=1",
+       "test.baselines=false", "callbacks.checkpoint.monitor=step", "callbacks.checkpoint.mode=min"]
+
+
+def _step(path: Path) -> int:
+    return torch.load(path, map_location="cpu", weights_only=True)["global_step"]
+
+
+class StopAfterStep:
+    """Raise after optimizer step ``step``, as a job killed between two validations."""
+
+    def __new__(cls, step: int):
+        import lightning as L
+
+        class _Stop(L.Callback):
+            def on_train_batch_end(self, trainer, *args) -> None:
+                if trainer.global_step == step:
+                    raise RuntimeError(f"interrupted after step {step}")
+
+        return _Stop()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> tuple[Path, dict]:
+    from geo_transfer.training import train
+
+    tmp = tmp_path_factory.mktemp("reference")
+    return tmp / "run", train(compose(RUN, tmp))
+
+
+def test_last_checkpoint_holds_the_last_validation_whatever_the_best(reference):
+    run, metrics = reference
+    ckpts = run / "checkpoints"
+    assert sorted(p.name for p in ckpts.glob("*.ckpt")) == ["best.ckpt", "last.ckpt"]
+    assert _step(ckpts / "best.ckpt") == 4  # the best policy saved once, at the first validation
+    assert _step(ckpts / "last.ckpt") == 40
+    assert metrics["checkpoint"] == str(ckpts / "best.ckpt")
+
+
+def test_resume_continues_from_the_last_validation(reference, tmp_path, caplog):
+    from geo_transfer.training import train
+
+    cfg = compose(RUN, tmp_path)
+    with open_dict(cfg):
+        cfg.callbacks.stop = {"_target_": f"{__name__}.StopAfterStep", "step": 10}
+    with pytest.raises(RuntimeError, match="interrupted after step 10"):
+        train(cfg)
+    last = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    assert _step(last) == 8  # the validation before the stop, not the best (step 4)
+    with caplog.at_level(logging.INFO, logger="geo_transfer"):
+        resumed = train(compose(RUN, tmp_path))
+    assert f"resuming from {last}" in caplog.text
+    assert _step(last) == 40
+    assert resumed["test"] == reference[1]["test"]  # exactly, on CPU
