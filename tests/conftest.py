@@ -23,7 +23,31 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def slurm_unavailable() -> str | None:
+    """Why the ``slurm`` tests cannot run (``None`` when a cluster answers): ``sbatch`` missing, or
+    ``sinfo``/``sacct`` not answering (no controller, no accounting: submitit needs both).
+    ``scripts/slurm_local.sh start`` stands up a single-node cluster (``.ci/run`` does)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("sbatch") is None:
+        return "no SLURM here (sbatch not found; scripts/slurm_local.sh start stands up a local cluster)"
+    for cmd in (["sinfo", "-h", "-o", "%T"], ["sacct", "-n", "-X", "-S", "now"]):
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=15)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            return f"`{' '.join(cmd)}` does not answer: {e}"
+        if done.returncode != 0:
+            return f"`{' '.join(cmd)}` failed: {(done.stderr or done.stdout).strip()[:200]}"
+    return None
+
+
 def pytest_collection_modifyitems(config, items):
+    slurm_items = [item for item in items if "slurm" in item.keywords]
+    reason = slurm_unavailable() if slurm_items else None
+    if reason:
+        for item in slurm_items:
+            item.add_marker(pytest.mark.skip(reason=reason))
     if SHARED_DATA.is_dir():
         return
     skip = pytest.mark.skip(reason=f"real data slices not found at {SHARED_DATA}")

@@ -12,10 +12,10 @@ from omegaconf import open_dict
 
 from conftest import FAST_RIGID, compose
 
-# 8 pairs at batch 4: 2 steps per epoch, 40 steps, a validation every 4 steps (mid-epoch and at epoch ends).
+# 4 pairs at batch 2: 2 steps per epoch, 40 steps, a validation every 4 steps (mid-epoch and at epoch ends).
 # The best checkpoint is chosen by `step` (mode min): the first validation stays the best, so the best
 # policy saves once, at step 4, and never again; last.ckpt must follow every validation regardless.
-RUN = [*FAST_RIGID, "encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]", "panel_pairs=0", "data.n=8",
+RUN = [*FAST_RIGID, "encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]", "panel_pairs=0", "data.n=4", "data.batch_size=2",
        "trainer.max_steps=40", "trainer.val_check_interval=4", "+trainer.limit_val_batches=1",
        "test.baselines=false", "callbacks.checkpoint.monitor=step", "callbacks.checkpoint.mode=min"]
 
