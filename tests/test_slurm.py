@@ -127,8 +127,8 @@ def test_cancelled_job_resumes_and_completed_job_is_not_resubmitted(tmp_path):
     log = again.stdout + again.stderr
     assert "#0 : completed" in log and "submitting 1 of 2 jobs" in log
     assert (short / "metrics.json").stat().st_mtime_ns == stamp
-    # an array of 2 jobs, then a single job (the cancelled one): one more SLURM job, not two
-    assert len([p for p in (sweep / ".submitit").iterdir() if p.name[0].isdigit()]) == 3
+    submitted = [line for line in log.splitlines() if "\t#" in line and "completed" not in line]
+    assert len(submitted) == 1 and "trainer.max_steps=40" in submitted[0]  # only the cancelled job is submitted
     assert f"resuming from {long_ / 'checkpoints' / 'last.ckpt'}" in (long_ / "train.log").read_text()
     assert cancelled_at % 4 == 0 and cancelled_at >= 8  # a validation step, after the first
     resumed = json.loads((long_ / "metrics.json").read_text())
