@@ -139,12 +139,12 @@ def test_cancelled_job_resumes_and_completed_job_is_not_resubmitted(tmp_path):
 @pytest.mark.slow
 def test_job_at_its_time_limit_is_requeued_and_resumes(tmp_path):
     logs, cache = tmp_path / "logs", tmp_path / "cache"
-    # a 1-minute limit, warned 30 s before: submitit requeues the job (max_num_timeout) until it finishes
-    args = [*TINY, "backbone=tiny_resnet", "trainer.max_steps=400", "sweep_name=requeue", "hydra.launcher.timeout_min=1",
-            "hydra.launcher.signal_delay_s=30"]
+    # a 1-minute limit, warned 30 s before: submitit requeues the job (up to max_num_timeout times) until it finishes
+    args = [*TINY, "backbone=tiny_resnet", "trainer.max_steps=160", "sweep_name=requeue", "hydra.launcher.timeout_min=1",
+            "hydra.launcher.signal_delay_s=30", "hydra.launcher.max_num_timeout=10"]
     done = _sweep(args, logs, cache, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
     (job,) = _jobs(logs / "rigid" / "multiruns" / "requeue").values()
-    assert "resuming from" in (job / "train.log").read_text()
-    reference = _reference([*TINY, "backbone=tiny_resnet", "trainer.max_steps=400"], tmp_path)
+    assert "resuming from" in (job / "train.log").read_text() and not (job / "failed.json").exists()
+    reference = _reference([*TINY, "backbone=tiny_resnet", "trainer.max_steps=160"], tmp_path)
     assert json.loads((job / "metrics.json").read_text())["test"] == reference["test"]
