@@ -43,7 +43,7 @@ def slurm_unavailable() -> str | None:
 
 
 def pytest_collection_modifyitems(config, items):
-    slurm_items = [item for item in items if "slurm" in item.keywords]
+    slurm_items = [item for item in items if item.get_closest_marker("slurm")]
     reason = slurm_unavailable() if slurm_items else None
     if reason:
         for item in slurm_items:
