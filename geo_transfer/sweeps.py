@@ -2,11 +2,12 @@
 
 An experiment sweep (``python train.py -m experiment=kitti_grid``) puts every job in
 ``<log_dir>/multiruns/<experiment>/<run name>``, where the run name (:func:`run_name`) depends on the
-job's overrides only. Running the same sweep again therefore finds the same directories, and
-:func:`prepare_run` decides for each job what to do:
+job's overrides only; any other ``-m`` sweep goes to ``<log_dir>/<task>/multiruns/<sweep>/<run name>``
+(:func:`sweep_dir_name`: ``sweep_name``, or the sweep's command line). Running the same sweep again
+therefore finds the same directories, and :func:`prepare_run` decides for each job what to do:
 
 - ``metrics.json`` present: the job completed; it is returned without training (``force=true`` re-runs);
-- ``checkpoints/last.ckpt`` present and ``resume=true`` (the default of the experiment configs): the job
+- ``checkpoints/last.ckpt`` present and ``resume=true`` (the default): the job
   was interrupted (killed, timed out, preempted, failed); training resumes from that checkpoint;
 - otherwise the job trains from scratch, after removing checkpoints an earlier attempt left behind.
 

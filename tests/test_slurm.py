@@ -139,7 +139,9 @@ def test_cancelled_job_resumes_and_completed_job_is_not_resubmitted(tmp_path):
 @pytest.mark.slow
 def test_job_at_its_time_limit_is_requeued_and_resumes(tmp_path):
     logs, cache = tmp_path / "logs", tmp_path / "cache"
-    # a 1-minute limit, warned 30 s before: submitit requeues the job (up to max_num_timeout times) until it finishes
+    # A 1-minute limit, warned 30 s before: submitit requeues the job (up to max_num_timeout times) until it
+    # finishes. SLURM may send the warning up to a minute early and delays a requeued job's start by about two
+    # minutes, so this takes several minutes (7 on a 2-core machine, three attempts).
     args = [*TINY, "backbone=tiny_resnet", "trainer.max_steps=160", "sweep_name=requeue", "hydra.launcher.timeout_min=1",
             "hydra.launcher.signal_delay_s=30", "hydra.launcher.max_num_timeout=10"]
     done = _sweep(args, logs, cache, timeout=900)
