@@ -63,7 +63,7 @@ _MAX_NAME = 200  # bytes; file systems allow 255 per path component
 NOT_IN_RESULT = (
     *NON_IDENTIFYING,
     "backbone.weights_dir",
-    "callbacks.checkpoint.dirpath",
+    "callbacks.*.dirpath",          # where checkpoints are written (best and last)
     "callbacks.lr_monitor.*",
     "logger",
     "logger.*",

@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import lightning as L
 import pytest
 import torch
 from omegaconf import open_dict
@@ -24,18 +25,18 @@ def _step(path: Path) -> int:
     return torch.load(path, map_location="cpu", weights_only=True)["global_step"]
 
 
-class StopAfterStep:
-    """Raise after optimizer step ``step``, as a job killed between two validations."""
+class StopAfterStep(L.Callback):
+    """Raise after optimizer step ``step``, as a job killed between two validations, while ``armed`` (the
+    resumed run carries the same callback, so that its result-changing config is the interrupted run's)."""
 
-    def __new__(cls, step: int):
-        import lightning as L
+    armed = True
 
-        class _Stop(L.Callback):
-            def on_train_batch_end(self, trainer, *args) -> None:
-                if trainer.global_step == step:
-                    raise RuntimeError(f"interrupted after step {step}")
+    def __init__(self, step: int) -> None:
+        self.step = step
 
-        return _Stop()
+    def on_train_batch_end(self, trainer, *args) -> None:
+        if StopAfterStep.armed and trainer.global_step == self.step:
+            raise RuntimeError(f"interrupted after step {self.step}")
 
 
 @pytest.fixture(scope="module")
@@ -55,18 +56,22 @@ def test_last_checkpoint_holds_the_last_validation_whatever_the_best(reference):
     assert metrics["checkpoint"] == str(ckpts / "best.ckpt")
 
 
-def test_resume_continues_from_the_last_validation(reference, tmp_path, caplog):
+def test_resume_continues_from_the_last_validation(reference, tmp_path, caplog, monkeypatch):
     from geo_transfer.training import train
 
-    cfg = compose(RUN, tmp_path)
-    with open_dict(cfg):
-        cfg.callbacks.stop = {"_target_": f"{__name__}.StopAfterStep", "step": 10}
+    def config():
+        cfg = compose(RUN, tmp_path)
+        with open_dict(cfg):
+            cfg.callbacks.stop = {"_target_": f"{__name__}.StopAfterStep", "step": 10}
+        return cfg
+
     with pytest.raises(RuntimeError, match="interrupted after step 10"):
-        train(cfg)
+        train(config())
     last = tmp_path / "run" / "checkpoints" / "last.ckpt"
     assert _step(last) == 8  # the validation before the stop, not the best (step 4)
+    monkeypatch.setattr(StopAfterStep, "armed", False)
     with caplog.at_level(logging.INFO, logger="geo_transfer"):
-        resumed = train(compose(RUN, tmp_path))
+        resumed = train(config())
     assert f"resuming from {last}" in caplog.text
     assert _step(last) == 40
     assert resumed["test"] == reference[1]["test"]  # exactly, on CPU
