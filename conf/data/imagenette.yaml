@@ -12,12 +12,13 @@ val_pairs_per_image: 1
 test_pairs_per_image: 1
 max_angle_deg: ${oc.select:task.max_angle_deg,30}
 max_shift_px: ${oc.select:task.max_shift_px,32}
-outside: source           # where the transform uncovers pixels: source (the rest of the 256x256 image) | black
-jitter:                    # the paper names brightness, contrast and Gaussian blur but gives no strengths
-  brightness: 0.2
-  contrast: 0.2
-  blur_prob: 0.5
-  blur_sigma: [0.1, 1.5]
+outside: black            # authors (TF.affine on the 224 crop: uncovered corners black) | source: the rest of the 256x256 image
+jitter:                    # the paper names brightness, contrast and Gaussian blur without values; these are
+  brightness: 0.3           # the authors' (Dataset.py get_transform: ColorJitter(0.3, 0.3),
+  contrast: 0.3             # GaussianBlur(kernel_size=3, sigma=(0.1, 0.35)) on every image)
+  blur_prob: 1.0
+  blur_sigma: [0.1, 0.35]
+  blur_kernel: 3            # null: a kernel sized from sigma
 batch_size: 32
 num_workers: 4
 pin_memory: true

@@ -13,20 +13,31 @@ min_baseline: 0.1          # metres; pairs whose camera moved less (car standing
 n: null                    # training pairs (null = the whole split)
 split: 0
 n_splits: 3                # each training sequence is cut into 3 equal contiguous parts, one per split (paper)
-subset_seed: 0
+subset_mode: window        # authors: a contiguous window per sequence part (head/mid/tail), length proportional to
+                           # the sequence (Dataset.py get_dataloader_stereo) | random: n pairs drawn from the part
+subset_seed: 0             # subset_mode=random only
 eval_seed: 1234
 val_size: 500              # evaluation pairs, evenly spaced over the sequences (null = all)
 test_size: null
 crop: random               # crop of training items: random | center (evaluation is always centred)
+jitter:                    # training items only (val/test never): paper "brightness, contrast, Gaussian blur";
+  brightness: 0.3           # values of the authors' Dataset.py get_transform: ColorJitter(brightness=0.3,
+  contrast: 0.3             # contrast=0.3), GaussianBlur(kernel_size=3, sigma=(0.1, 0.35)) on every image.
+  blur_prob: 1.0            # (their code applies the same transform to val/test items too; we do not.)
+  blur_sigma: [0.1, 0.35]   # null disables the jitter: data.jitter=null
+  blur_kernel: 3
 correspondences:
   cache: true              # false: SIFT on every item (slow; only to measure the loader)
-  ratio: 0.8               # Lowe's ratio test
+  ratio: 0.8               # Lowe's ratio test (ours). The authors' FunMatrix.py get_keypoints: ratio 0.3 (params.py
+  ratio_decay_every: null  # EPIPOLAR_THRESHOLD), divided by 1 + accepted // 15: ratio=0.3 ratio_decay_every=15. On the
+                           # KITTI slice that leaves 0-5 matches per stereo pair after the SED filter (< min_points)
   n_features: 0            # SIFT keypoints per image (0 = all)
-  sed_threshold: 0.01      # paper: 0.01; squared SED in px^2 of the 256x256 resized images (= the 224 crops' scale)
-  max_points: 512          # matches kept per pair (the most distinctive)
+  sed_threshold: 0.01      # paper and authors (params.py SED_TRIM_THRESHOLD = 0.01): squared SED under the GT F, px^2
+  sed_resolution: full     # of the full-resolution images (authors) | resized: of the 256x256 resize (~2x looser on KITTI)
+  max_points: null         # no cap (authors); a number keeps the most distinctive matches of each pair
   min_points: 8            # pairs with fewer matches are skipped at setup and counted
   threads: null            # SIFT threads while building the cache (null = all cores, at most 8)
-batch_size: 32
+batch_size: 8              # paper, F section; the authors' params.py: BATCH_SIZE = [8]
 num_workers: 4
 pin_memory: true
 image_size: 256            # resize to 256x256 (non-uniform), then crop 224x224 (paper)

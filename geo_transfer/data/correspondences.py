@@ -5,10 +5,14 @@ that are consistent with its ground truth. They are computed once per pair on th
 (SIFT + Lowe's ratio test), filtered by their symmetric epipolar distance (SED) under the GT F, and stored
 in one ``.npz`` per sequence; a data loader then only maps the stored points through its resize and crop.
 
-Units of the filter threshold: squared SED in pixels² of the images *resized to* ``image_size`` x
-``image_size`` (256 by default), i.e. at the scale of the network's 224 x 224 crops (a crop moves points
-without scaling them). The paper's 0.01 is applied there; on KITTI sequence 01 it keeps about 12-16 % of the
-ratio-test matches of a stereo pair (~85 points) and 25-30 % of a consecutive-frame pair (~185 points).
+Units of the filter threshold (``sed_resolution``): ``full`` (the authors', default) measures the squared SED
+in pixels² of the full-resolution source images; ``resized`` measures it in pixels² of the images *resized to*
+``image_size`` x ``image_size`` (256), the scale of the network's 224 x 224 crops (a crop moves points without
+scaling them), which on KITTI (1241 x 376 -> 256 x 256) is about 2x looser for the same 0.01.
+
+The ratio test is Lowe's (``ratio``) or, with ``ratio_decay_every: k``, the authors' schedule
+(``FunMatrix.py`` ``get_keypoints``): matches are visited in query order and the threshold is
+``ratio / (1 + accepted // k)``, so after every ``k`` accepted matches it gets stricter.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ log = logging.getLogger(__name__)
 CACHE_FORMAT = 1
 
 Points = tuple[np.ndarray, np.ndarray]
+SED_RESOLUTIONS = ("full", "resized")
 
 
 @dataclass(frozen=True)
@@ -49,19 +54,26 @@ class CorrespondenceConfig:
     Args:
         cache: keep the filtered matches in an on-disk cache built at setup; ``False`` matches every item
             anew with SIFT (slow; for comparing loader speed).
-        ratio: Lowe's ratio-test threshold of the nearest / second-nearest descriptor distance.
+        ratio: ratio-test threshold of the nearest / second-nearest descriptor distance.
+        ratio_decay_every: ``None`` for Lowe's fixed test; ``k`` for the authors' schedule, where the threshold is
+            ``ratio / (1 + accepted // k)`` over matches visited in query order (module docstring).
         n_features: SIFT ``nfeatures`` (keypoints kept per image, best first); 0 keeps all.
-        sed_threshold: largest squared SED under the GT F, pixels² at the ``image_size`` resolution.
-        max_points: at most this many matches per pair are kept (the most distinctive: lowest ratio).
+        sed_threshold: largest squared SED under the GT F, pixels² at ``sed_resolution``.
+        sed_resolution: ``full`` (pixels of the source images, the authors') or ``resized`` (of the
+            ``image_size`` x ``image_size`` resize).
+        max_points: at most this many matches per pair are kept (the most distinctive: lowest ratio); ``None`` keeps
+            all.
         min_points: pairs with fewer filtered matches (at full resolution) are skipped at setup.
         threads: SIFT threads while building the cache (``None`` = all cores, at most 8); no effect on results.
     """
 
     cache: bool = True
     ratio: float = 0.8
+    ratio_decay_every: int | None = None
     n_features: int = 0
     sed_threshold: float = 0.01
-    max_points: int = 512
+    sed_resolution: str = "full"
+    max_points: int | None = None
     min_points: int = 8
     threads: int | None = None
 
@@ -76,9 +88,18 @@ class CorrespondenceConfig:
         out = cls(**cfg)
         if not 0 < out.ratio <= 1:
             raise ValueError(f"data.correspondences.ratio={out.ratio}: expected 0 < ratio <= 1")
-        if out.sed_threshold <= 0 or out.max_points < 1 or out.min_points < 0 or out.n_features < 0:
+        if out.sed_resolution not in SED_RESOLUTIONS:
             raise ValueError(
-                f"data.correspondences: expected sed_threshold > 0, max_points >= 1, min_points >= 0 and "
+                f"data.correspondences.sed_resolution={out.sed_resolution!r}: expected one of {SED_RESOLUTIONS}"
+            )
+        if out.ratio_decay_every is not None and out.ratio_decay_every < 1:
+            raise ValueError(
+                f"data.correspondences.ratio_decay_every={out.ratio_decay_every}: expected a positive count or null"
+            )
+        bad_cap = out.max_points is not None and out.max_points < 1
+        if out.sed_threshold <= 0 or bad_cap or out.min_points < 0 or out.n_features < 0:
+            raise ValueError(
+                f"data.correspondences: expected sed_threshold > 0, max_points >= 1 (or null), min_points >= 0 and "
                 f"n_features >= 0, got {out}"
             )
         return out
@@ -130,13 +151,18 @@ def sift_features(img: np.ndarray, n_features: int = 0) -> tuple[np.ndarray, np.
 
 
 def match_features(
-    feat1: tuple[np.ndarray, np.ndarray], feat2: tuple[np.ndarray, np.ndarray], ratio: float = 0.8
+    feat1: tuple[np.ndarray, np.ndarray],
+    feat2: tuple[np.ndarray, np.ndarray],
+    ratio: float = 0.8,
+    decay_every: int | None = None,
 ) -> Points:
-    """Nearest-neighbour descriptor matches that pass Lowe's ratio test, most distinctive first.
+    """Nearest-neighbour descriptor matches that pass a ratio test, most distinctive first.
 
     Args:
         feat1, feat2: ``(xy, desc)`` of the two images, from :func:`sift_features`.
         ratio: a match is kept if its distance is below ``ratio`` times that of the second-nearest descriptor.
+        decay_every: ``None``: Lowe's test with a fixed ``ratio``. ``k``: the authors' schedule, matches visited in
+            query order against ``ratio / (1 + accepted // k)``.
 
     Returns:
         pts1, pts2: ``(N, 2)`` float32 pixels of image 1 and image 2, sorted by increasing distance ratio.
@@ -145,7 +171,15 @@ def match_features(
     if len(d1) == 0 or len(d2) < 2:
         return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
     knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
-    good = [(m.distance / max(n.distance, 1e-12), m.queryIdx, m.trainIdx) for m, n in knn if m.distance < ratio * n.distance]
+    good = []
+    for pair in knn:
+        if len(pair) < 2:
+            continue
+        m, n = pair
+        r = m.distance / max(n.distance, 1e-12)
+        threshold = ratio if decay_every is None else ratio / (1 + len(good) // decay_every)
+        if r < threshold:
+            good.append((r, m.queryIdx, m.trainIdx))
     good.sort()
     idx1 = np.array([g[1] for g in good], dtype=np.int64)
     idx2 = np.array([g[2] for g in good], dtype=np.int64)
@@ -240,20 +274,24 @@ def match_pair(
     Args:
         request: the pair.
         cfg: matching and filtering parameters.
-        image_size: side of the resized images at which ``cfg.sed_threshold`` is measured (see module docstring).
+        image_size: side of the resized images at which ``cfg.sed_threshold`` is measured when
+            ``cfg.sed_resolution`` is ``resized`` (see module docstring).
         features: optional ``path -> (xy, desc)`` function, to reuse the features of an image shared by pairs.
 
     Returns:
-        pts1, pts2: ``(N, 2)`` float32 full-resolution pixels, ``N <= cfg.max_points``, most distinctive first.
+        pts1, pts2: ``(N, 2)`` float32 full-resolution pixels (at most ``cfg.max_points``), most distinctive first.
     """
     if features is None:
         feat1 = sift_features(read_gray(request.file1), cfg.n_features)
         feat2 = sift_features(read_gray(request.file2), cfg.n_features)
     else:
         feat1, feat2 = features(request.file1), features(request.file2)
-    pts1, pts2 = match_features(feat1, feat2, cfg.ratio)
-    A1 = resize_matrix(request.wh1, (image_size, image_size), dtype=torch.float64)
-    A2 = resize_matrix(request.wh2, (image_size, image_size), dtype=torch.float64)
+    pts1, pts2 = match_features(feat1, feat2, cfg.ratio, cfg.ratio_decay_every)
+    if cfg.sed_resolution == "resized":
+        A1 = resize_matrix(request.wh1, (image_size, image_size), dtype=torch.float64)
+        A2 = resize_matrix(request.wh2, (image_size, image_size), dtype=torch.float64)
+    else:
+        A1 = A2 = None
     pts1, pts2 = filter_by_gt(request.F, pts1, pts2, cfg.sed_threshold, A1, A2)
     return pts1[: cfg.max_points], pts2[: cfg.max_points]
 

@@ -36,8 +36,8 @@ from geo_transfer.data.correspondences import (
     PointRequest,
     Points,
 )
-from geo_transfer.data.images import build_image_array, read_image, to_tensor
-from geo_transfer.data.subsets import contiguous_parts, few_shot_subset
+from geo_transfer.data.images import Jitter, build_image_array, read_image, to_tensor
+from geo_transfer.data.subsets import SUBSET_MODES, contiguous_parts, few_shot_subset, proportional_quotas, window_orders
 from geo_transfer.geometry.fundamental import (
     check_nondegenerate,
     fundamental_from_pose,
@@ -145,6 +145,8 @@ class FundamentalPairDataset(Dataset):
         crop_size: side of the network input (224).
         mean, std: backbone normalization.
         eval_seed: seed of evaluation items (only used by random choices; crops of evaluation items are centred).
+        jitter: photometric augmentation of training items (each view independently); never applied to
+            evaluation items. It changes pixel values only, so ``F`` and the points are those of the crop.
     """
 
     def __init__(
@@ -159,6 +161,7 @@ class FundamentalPairDataset(Dataset):
         mean: Sequence[float] = (0.485, 0.456, 0.406),
         std: Sequence[float] = (0.229, 0.224, 0.225),
         eval_seed: int = 1234,
+        jitter: Jitter | None = None,
     ) -> None:
         if len(records) != len(points):
             raise ValueError(f"{len(records)} pair records but {len(points)} point sets")
@@ -168,28 +171,32 @@ class FundamentalPairDataset(Dataset):
         self.size = images.shape[1]
         self.train, self.random_crop, self.crop_size = train, random_crop, crop_size
         self.mean, self.std, self.eval_seed = tuple(mean), tuple(std), eval_seed
+        self.jitter = jitter
         crop_origin(self.size, crop_size, None)  # rejects crop_size > image_size now rather than in a worker
         self.crop_seed: int | None = None  # evaluation: None = centre crops; a seed = seeded random crops
 
     def __len__(self) -> int:
         return len(self.records)
 
-    def crop_xy(self, i: int) -> tuple[int, int]:
-        """Top-left corner of item ``i``'s crop in the ``S`` x ``S`` images."""
+    def crop_xy(self, i: int, rng: np.random.Generator | None = None) -> tuple[int, int]:
+        """Top-left corner of item ``i``'s crop in the ``S`` x ``S`` images (``rng``: a training item's generator)."""
         if self.train:
-            rng = item_rng(True, self.eval_seed, i) if self.random_crop else None
-        else:
-            rng = eval_crop_rng(self.crop_seed, i)
-        return crop_origin(self.size, self.crop_size, rng)
+            if rng is None:
+                rng = item_rng(True, self.eval_seed, i)
+            return crop_origin(self.size, self.crop_size, rng if self.random_crop else None)
+        return crop_origin(self.size, self.crop_size, eval_crop_rng(self.crop_seed, i))
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         rec = self.records[i]
-        x0, y0 = self.crop_xy(i)
+        rng = item_rng(True, self.eval_seed, i) if self.train else None
+        x0, y0 = self.crop_xy(i, rng)
         A1, A2 = pair_maps(rec, self.size, x0, y0)
         F = normalize_fundamental(transform_fundamental(torch.from_numpy(rec.F), A1, A2), strict=True)
         c = self.crop_size
         img1 = np.asarray(self.images[rec.index1][y0 : y0 + c, x0 : x0 + c])
         img2 = np.asarray(self.images[rec.index2][y0 : y0 + c, x0 : x0 + c])
+        if self.train and self.jitter is not None:
+            img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
         src1, src2 = self.points[i]
         pts1 = transform_points(A1, torch.as_tensor(np.asarray(src1), dtype=torch.float64).reshape(-1, 2))
         pts2 = transform_points(A2, torch.as_tensor(np.asarray(src2), dtype=torch.float64).reshape(-1, 2))
@@ -287,10 +294,15 @@ class FundamentalDataModule(PairDataModule):
         val_size, test_size: caps on the evaluation pairs, taken evenly spaced over the pool (``None`` = all).
         correspondences: keyword arguments of :class:`~geo_transfer.data.correspondences.CorrespondenceConfig`.
         crop: crop of training items, ``random`` or ``center`` (evaluation is always centred).
+        jitter: keyword arguments of :class:`~geo_transfer.data.images.Jitter` for training items, or ``None``.
+        subset_mode: how the ``n`` training pairs are taken from the split's part of the pool:
+            ``window`` (the authors'): one contiguous window of frames per sequence, its length proportional
+            to the sequence, growing from the head / middle / tail of the part
+            (:func:`~geo_transfer.data.subsets.window_orders`); ``random``: a seeded random sample of the part.
 
     Pairs with fewer than ``correspondences.min_points`` matches are skipped at setup and counted; in the
-    training subset each is replaced by the next usable pair of the split's fixed order, so subsets stay
-    nested across ``n`` and disjoint across splits. (With ``correspondences.cache: false`` matches are only
+    training subset each is replaced by the next usable pair of the split's fixed order (``window``: the next
+    frame of the same window), so subsets stay nested across ``n`` and disjoint across splits. (With ``correspondences.cache: false`` matches are only
     computed per item, so no pair is skipped for lacking them.)
     """
 
@@ -306,9 +318,15 @@ class FundamentalDataModule(PairDataModule):
         test_size: int | None = None,
         correspondences: dict | None = None,
         crop: str = "random",
+        jitter: dict | None = None,
+        subset_mode: str = "window",
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
+        self.jitter = Jitter.from_config(jitter)
+        if subset_mode not in SUBSET_MODES:
+            raise ValueError(f"data.subset_mode={subset_mode!r}: expected one of {SUBSET_MODES}")
+        self.subset_mode = subset_mode
         if pairing not in PAIRINGS:
             raise ValueError(f"data.pairing={pairing!r}: expected one of {PAIRINGS}")
         if crop not in CROPS:
@@ -397,6 +415,8 @@ class FundamentalDataModule(PairDataModule):
     def _select_train(self, stage, pool, cache, sizes):
         parts = self.train_parts(pool)
         few_shot_subset(parts, self.n, self.split, self.subset_seed)  # raises early for a bad n or split
+        if self.subset_mode == "window":
+            return self._select_windows(stage, pool, parts, cache, sizes)
         order = few_shot_subset(parts, None, self.split, self.subset_seed)
         want = len(order) if self.n in (None, -1) else int(self.n)
         if cache is None:
@@ -428,6 +448,58 @@ class FundamentalDataModule(PairDataModule):
             if not chosen:
                 raise ValueError(f"data={self.name} train: no pair of split {self.split} has usable correspondences")
         return chosen, requests, points
+
+    def _select_windows(self, stage, pool, parts, cache, sizes):
+        """``subset_mode=window``: per sequence of the split's part, the first ``quota`` usable pairs of its window.
+
+        A pair without usable correspondences is replaced by the next frame of the same window (the window grows
+        past it), never by a pair of another sequence, so the windows stay contiguous runs of frames.
+        """
+        orders = window_orders(parts, [p.sequence for p in pool], self.split)
+        lengths = [len(o) for o in orders]
+        want = sum(lengths) if self.n in (None, -1) else int(self.n)
+        quotas = proportional_quotas(lengths, want)
+        taken: list[list[tuple[int, PointRequest, Points | None]]] = [[] for _ in orders]
+        pos = [0] * len(orders)
+        skipped = 0
+        while True:
+            # one round: every window asks for as many further frames as it still lacks
+            asks = [(g, orders[g][pos[g] : pos[g] + quotas[g] - len(taken[g])]) for g in range(len(orders))]
+            asks = [(g, idx) for g, idx in asks if len(idx)]
+            if not asks:
+                break
+            flat = [int(i) for _, idx in asks for i in idx]
+            requests = self._requests([pool[i] for i in flat], sizes)
+            points = cache.get(requests) if cache is not None else [None] * len(flat)
+            k = 0
+            for g, idx in asks:
+                for i in idx:
+                    r, pts = requests[k], points[k]
+                    k += 1
+                    pos[g] += 1
+                    if pts is None or self._usable(pts):
+                        taken[g].append((int(i), r, pts))
+                    else:
+                        skipped += 1
+        self._report_no_points(stage, skipped, sum(pos))
+        short = [g for g in range(len(orders)) if len(taken[g]) < quotas[g]]
+        if short and self.n not in (None, -1):
+            g = short[0]
+            seq = pool[int(orders[g][0])].sequence
+            raise ValueError(
+                f"data.n={self.n}: the window of sequence {seq} in split {self.split} needs {quotas[g]} pairs but its "
+                f"part has only {len(taken[g])} of {lengths[g]} with at least {self.correspondence_cfg.min_points} "
+                "correspondences; use a smaller data.n, data.subset_mode=random or a lower "
+                "data.correspondences.min_points"
+            )
+        chosen = sorted((t for group in taken for t in group), key=lambda t: t[0])
+        if not chosen:
+            raise ValueError(f"data={self.name} train: no pair of split {self.split} has usable correspondences")
+        pairs = [pool[i] for i, _, _ in chosen]
+        requests = [r for _, r, _ in chosen]
+        if cache is None:
+            return pairs, requests, LiveCorrespondences(requests, self.correspondence_cfg, self.image_size)
+        return pairs, requests, [pts for _, _, pts in chosen]
 
     def _select_eval(self, stage, pool, cache, sizes):
         cap = self.val_size if stage == "val" else self.test_size
@@ -462,12 +534,14 @@ class FundamentalDataModule(PairDataModule):
             mean=self.mean,
             std=self.std,
             eval_seed=self.eval_seed + (0 if stage == "val" else 1),
+            jitter=self.jitter if stage == "train" else None,
         )
 
     def describe(self) -> dict[str, Any]:
         out = super().describe()
         out.update(
             pairing=self.pairing,
+            subset_mode=self.subset_mode,
             n_val=len(self.val_set),
             n_test=len(self.test_set),
             skipped_degenerate=self.skipped.get("degenerate", 0),

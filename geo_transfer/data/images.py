@@ -10,13 +10,64 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 from torch import Tensor
+
+@dataclass(frozen=True)
+class Jitter:
+    """Photometric augmentation of a training image (the two images of a pair are jittered independently).
+
+    Attributes:
+        brightness, contrast: maximal relative change (factor drawn in ``[1 - b, 1 + b]``).
+        blur_prob: probability of a Gaussian blur with sigma drawn in ``blur_sigma`` (pixels).
+        blur_kernel: odd side of the blur kernel (the authors': 3); ``None`` sizes it from sigma.
+    """
+
+    brightness: float = 0.3
+    contrast: float = 0.3
+    blur_prob: float = 1.0
+    blur_sigma: tuple[float, float] = (0.1, 0.35)
+    blur_kernel: int | None = 3
+
+    def __post_init__(self) -> None:
+        if self.blur_kernel is not None and (self.blur_kernel < 1 or self.blur_kernel % 2 == 0):
+            raise ValueError(f"data.jitter.blur_kernel={self.blur_kernel}: expected an odd positive size, or null")
+        if not 0 <= self.blur_prob <= 1 or len(self.blur_sigma) != 2 or not 0 < self.blur_sigma[0] <= self.blur_sigma[1]:
+            raise ValueError(
+                f"data.jitter: expected 0 <= blur_prob <= 1 and blur_sigma = [lo, hi] with 0 < lo <= hi, got "
+                f"blur_prob={self.blur_prob}, blur_sigma={list(self.blur_sigma)}"
+            )
+
+    @classmethod
+    def from_config(cls, cfg: Mapping | None) -> Jitter | None:
+        """Build from the ``data.jitter`` mapping; ``None`` or empty disables the augmentation. Unknown keys raise."""
+        if not cfg:
+            return None
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"data.jitter: unknown keys {unknown}; expected some of {sorted(known)}")
+        return cls(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in dict(cfg).items()})
+
+    def __call__(self, img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``(H, W, 3)`` uint8 -> jittered ``(H, W, 3)`` uint8, drawn from ``rng``."""
+        x = img.astype(np.float32)
+        if self.contrast > 0:
+            c = rng.uniform(1 - self.contrast, 1 + self.contrast)
+            x = (x - x.mean()) * c + x.mean()
+        if self.brightness > 0:
+            x = x * rng.uniform(1 - self.brightness, 1 + self.brightness)
+        if self.blur_prob > 0 and rng.random() < self.blur_prob:
+            k = (0, 0) if self.blur_kernel is None else (self.blur_kernel, self.blur_kernel)
+            x = cv2.GaussianBlur(x, k, sigmaX=float(rng.uniform(*self.blur_sigma)))
+        return np.clip(x, 0, 255).astype(np.uint8)
+
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 

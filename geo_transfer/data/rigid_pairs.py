@@ -8,44 +8,17 @@ reproduces ``img2`` wherever the source covers it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
 from geo_transfer.data.base import PairDataModule, crop_origin, eval_crop_rng, item_rng
-from geo_transfer.data.images import build_image_array, to_tensor
+from geo_transfer.data.images import Jitter, build_image_array, to_tensor
 from geo_transfer.data.subsets import few_shot_subset, random_parts
 from geo_transfer.geometry.rigid import image_center, normalize_rigid, rigid_matrix
 
 OUTSIDE = ("source", "black")
-
-
-@dataclass(frozen=True)
-class Jitter:
-    """Photometric augmentation of training images (each image of a pair independently).
-
-    brightness, contrast: maximal relative change (factor drawn in ``[1 - b, 1 + b]``).
-    blur_prob: probability of a Gaussian blur with sigma in ``blur_sigma`` (pixels).
-    """
-
-    brightness: float = 0.2
-    contrast: float = 0.2
-    blur_prob: float = 0.5
-    blur_sigma: tuple[float, float] = (0.1, 1.5)
-
-    def __call__(self, img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        x = img.astype(np.float32)
-        if self.contrast > 0:
-            c = rng.uniform(1 - self.contrast, 1 + self.contrast)
-            x = (x - x.mean()) * c + x.mean()
-        if self.brightness > 0:
-            x = x * rng.uniform(1 - self.brightness, 1 + self.brightness)
-        if self.blur_prob > 0 and rng.random() < self.blur_prob:
-            x = cv2.GaussianBlur(x, (0, 0), sigmaX=float(rng.uniform(*self.blur_sigma)))
-        return np.clip(x, 0, 255).astype(np.uint8)
 
 
 class RigidPairDataset(Dataset):
@@ -157,7 +130,7 @@ class RigidDataModule(PairDataModule):
         super().__init__(**kwargs)
         self.outside = outside
         self.max_angle_deg, self.max_shift_px = max_angle_deg, max_shift_px
-        self.jitter = Jitter(**{k: tuple(v) if isinstance(v, list) else v for k, v in jitter.items()}) if jitter else None
+        self.jitter = Jitter.from_config(jitter)
         self.val_pairs_per_image, self.test_pairs_per_image = val_pairs_per_image, test_pairs_per_image
 
     def sources(self) -> dict[str, tuple[list, list[str]]]:

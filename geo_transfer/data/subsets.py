@@ -67,3 +67,82 @@ def few_shot_subset(parts: Sequence[np.ndarray], n: int | None, split: int, seed
             f"use data.n <= {len(order)} or fewer splits (data.n_splits)"
         )
     return order[:n]
+
+
+# --- contiguous windows (data.subset_mode=window) ------------------------------------------------
+
+SUBSET_MODES = ("window", "random")
+ANCHORS = ("head", "middle", "tail")
+
+
+def window_anchor(split: int, n_splits: int) -> str:
+    """Where the windows of ``split`` start growing: ``head`` (first split), ``tail`` (last), else ``middle``.
+
+    With three splits this is the authors' ``PART`` = head / mid / tail of every training sequence.
+    """
+    if not 0 <= split < n_splits:
+        raise ValueError(f"data.split={split} is out of range: expected 0 <= split < data.n_splits={n_splits}")
+    return "head" if split == 0 else "tail" if split == n_splits - 1 else "middle"
+
+
+def window_growth_order(length: int, anchor: str) -> np.ndarray:
+    """``(length,)`` positions ``0..length-1`` in the order they join a window that grows from ``anchor``.
+
+    For every ``L``, ``order[:L]`` is one contiguous run of ``L`` positions: the first ``L`` (``head``), the
+    last ``L`` (``tail``) or the run ``[c - L // 2, c - L // 2 + L)`` centred on ``c = length // 2``
+    (``middle``, the authors' ``mid_start = len // 2 - L // 2``). Windows of a growing ``L`` are nested.
+    """
+    if anchor not in ANCHORS:
+        raise ValueError(f"window anchor {anchor!r}: expected one of {ANCHORS}")
+    if anchor == "head":
+        return np.arange(length)
+    if anchor == "tail":
+        return np.arange(length)[::-1].copy()
+    c, order = length // 2, []
+    for L in range(1, length + 1):
+        start = c - L // 2
+        # the window of L - 1 was [c - (L - 1) // 2, ...): the new position is at its left or its right end
+        order.append(start if start < c - (L - 1) // 2 else start + L - 1)
+    return np.asarray(order, dtype=np.int64)
+
+
+def proportional_quotas(sizes: Sequence[int], n: int) -> np.ndarray:
+    """Split ``n`` items over groups in proportion to ``sizes``, at most ``sizes[g]`` each.
+
+    Seats are handed out one at a time to the group with the largest ``size / (quota + 0.5)``
+    (Sainte-Laguë), ties to the first group, so the quotas for ``n + 1`` are those for ``n`` plus
+    one: subsets built from them are nested across ``n``.
+
+    Raises:
+        ValueError: ``n`` is negative or larger than ``sum(sizes)``.
+    """
+    sizes = np.asarray(sizes, dtype=np.int64)
+    if n < 0 or n > sizes.sum():
+        raise ValueError(f"cannot take {n} items from groups of sizes {sizes.tolist()} (total {int(sizes.sum())})")
+    quotas = np.zeros(len(sizes), dtype=np.int64)
+    for _ in range(n):
+        priority = np.where(quotas < sizes, sizes / (quotas + 0.5), -1.0)
+        quotas[int(np.argmax(priority))] += 1
+    return quotas
+
+
+def group_runs(part: np.ndarray, group_of: Sequence) -> list[np.ndarray]:
+    """Cut a part's sorted item indices into runs of one group each (``group_of[i]``: item ``i``'s sequence)."""
+    runs: list[list[int]] = []
+    last = object()
+    for i in np.sort(np.asarray(part)):
+        if group_of[int(i)] != last:
+            runs.append([])
+            last = group_of[int(i)]
+        runs[-1].append(int(i))
+    return [np.asarray(r, dtype=np.int64) for r in runs]
+
+
+def window_orders(parts: Sequence[np.ndarray], group_of: Sequence, split: int) -> list[np.ndarray]:
+    """Per sequence of part ``split``, its item indices in the order they join that sequence's window.
+
+    Taking the first ``q`` items of each order (``q`` from :func:`proportional_quotas`) gives one contiguous
+    window per sequence, anchored as :func:`window_anchor` says.
+    """
+    anchor = window_anchor(split, len(parts))
+    return [run[window_growth_order(len(run), anchor)] for run in group_runs(parts[split], group_of)]
