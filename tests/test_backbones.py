@@ -202,21 +202,29 @@ def test_freeze_counts_vit():
     total = _n(b.parameters())
     assert b.param_counts() == {"backbone": b.paper_params, "in_use": total, "trainable": total}
 
-    b = create_backbone("tiny_vit", pretrained=False, freeze_blocks=2)
+    b = create_backbone("tiny_vit", pretrained=False, freeze_blocks=2, freeze_stem=True)
     m = b.model
-    frozen = (_n(m.patch_embed.parameters()) + m.cls_token.numel() + m.pos_embed.numel()
-              + _n(m.blocks[0].parameters()) + _n(m.blocks[1].parameters()))
-    assert b.param_counts()["trainable"] == total - frozen
+    stem = _n(m.patch_embed.parameters()) + m.cls_token.numel() + m.pos_embed.numel()
+    first_two = _n(m.blocks[0].parameters()) + _n(m.blocks[1].parameters())
+    assert b.param_counts()["trainable"] == total - stem - first_two
     assert not m.blocks[1].attn.qkv.weight.requires_grad and m.blocks[2].attn.qkv.weight.requires_grad
     assert m.norm.weight.requires_grad
 
-    for kwargs in ({"freeze_blocks": 6}, {"frozen": True}):
+    # the authors' semantics (default): only the first k blocks freeze; embeddings stay trainable
+    b = create_backbone("tiny_vit", pretrained=False, freeze_blocks=2)
+    m = b.model
+    assert b.param_counts()["trainable"] == total - first_two
+    assert m.patch_embed.proj.weight.requires_grad and m.pos_embed.requires_grad and m.cls_token.requires_grad
+    assert not m.blocks[0].attn.qkv.weight.requires_grad and m.blocks[2].attn.qkv.weight.requires_grad
+    assert create_backbone("tiny_vit", pretrained=False, freeze_blocks=6).param_counts()["trainable"] == stem
+
+    for kwargs in ({"freeze_blocks": 6, "freeze_stem": True}, {"frozen": True}):
         b = create_backbone("tiny_vit", pretrained=False, **kwargs)
         assert b.param_counts()["trainable"] == 0
 
 
 def test_freeze_counts_cnn_and_batchnorm_stays_eval():
-    b = create_backbone("tiny_resnet", pretrained=False, freeze_blocks=1)
+    b = create_backbone("tiny_resnet", pretrained=False, freeze_blocks=1, freeze_stem=True)
     m = b.model
     frozen = _n(m.conv1.parameters()) + _n(m.bn1.parameters()) + _n(m.layer1.parameters())
     assert b.param_counts()["trainable"] == _n(b.parameters()) - frozen
@@ -311,7 +319,7 @@ def _clip_vit_reference(visual: torch.nn.Module, x: torch.Tensor) -> tuple[torch
     return v(x)
 
 
-def _clip_round_trip(name: str, size: int, path: Path, seed: int):
+def _clip_round_trip(name: str, size: int, path: Path, seed: int, **kwargs):
     """Save a random open_clip model, reload it through the factory; also build a fresh random backbone.
 
     Returns:
@@ -320,14 +328,14 @@ def _clip_round_trip(name: str, size: int, path: Path, seed: int):
     _seed_all(seed)
     saved = open_clip.create_model(BACKBONES[name].model_id).eval()
     _save(saved, path)
-    b = create_backbone(name, weights=path, img_size=size).eval()
-    fresh = create_backbone(name, pretrained=False, img_size=size).eval()
+    b = create_backbone(name, weights=path, img_size=size, **kwargs).eval()
+    fresh = create_backbone(name, pretrained=False, img_size=size, **kwargs).eval()
     return saved, b, fresh, _images(2, size)
 
 
 def test_open_clip_vit_round_trip(clip_entry, tmp_path):
     name = clip_entry("vit")
-    saved, b, fresh, x = _clip_round_trip(name, 32, tmp_path / "clip.safetensors", seed=7)
+    saved, b, fresh, x = _clip_round_trip(name, 32, tmp_path / "clip.safetensors", seed=7, ln_post=True)
     assert (b.out_channels, *b.grid_size, b.num_blocks) == (32, 4, 4, 3)
     with torch.no_grad():
         pooled, tokens = _clip_vit_reference(saved.visual, x)
@@ -341,6 +349,18 @@ def test_open_clip_vit_round_trip(clip_entry, tmp_path):
     assert b.param_counts()["in_use"] == b.paper_params - saved.visual.proj.numel()
     # only the image tower is kept
     assert {n.removeprefix("model.") for n, _ in b.named_parameters()} <= set(saved.visual.state_dict())
+
+    # default (the authors'): tokens before ln_post, which is dropped; ln_post of them gives open_clip's tokens
+    pre = create_backbone(name, weights=tmp_path / "clip.safetensors", img_size=32).eval()
+    with torch.no_grad():
+        out = pre(x)
+        ln = saved.visual.ln_post
+        torch.testing.assert_close(ln(out.map.flatten(2).mT), tokens, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(ln(out.cls) @ saved.visual.proj, pooled, rtol=1e-5, atol=1e-5)
+        assert _differs(out.map, b(x).map)
+    assert pre.param_counts()["in_use"] == b.param_counts()["in_use"] - _n(saved.visual.ln_post.parameters())
+    with pytest.raises(ValueError, match="ln_post=true applies to CLIP ViTs only"):
+        create_backbone("tiny_vit", pretrained=False, ln_post=True)
 
 
 def test_open_clip_refuses_pickled_objects(clip_entry, tmp_path):
@@ -386,7 +406,7 @@ def test_open_clip_gradients_and_freezing(clip_entry, family):
     b(_images(2, size)).map.mean().backward()
     assert not [n for n, p in b.named_parameters() if p.grad is None]
 
-    b = create_backbone(name, pretrained=False, img_size=size, freeze_blocks=1)
+    b = create_backbone(name, pretrained=False, img_size=size, freeze_blocks=1, freeze_stem=True)
     v = b.model
     if family == "vit":
         frozen = (_n(v.conv1.parameters()) + v.class_embedding.numel() + v.positional_embedding.numel()
@@ -397,8 +417,14 @@ def test_open_clip_gradients_and_freezing(clip_entry, family):
         b.train()
         assert not v.bn3.training and not v.layer1.training and v.layer2.training
     assert b.param_counts()["trainable"] == _n(b.parameters()) - frozen
-    assert create_backbone(name, pretrained=False, img_size=size, freeze_blocks=b.num_blocks
+    assert create_backbone(name, pretrained=False, img_size=size, freeze_blocks=b.num_blocks, freeze_stem=True
                            ).param_counts()["trainable"] == 0
+    # the authors' semantics (default): the stem stays trainable
+    b = create_backbone(name, pretrained=False, img_size=size, freeze_blocks=1)
+    v = b.model
+    first = _n((v.transformer.resblocks[0] if family == "vit" else v.layer1).parameters())
+    assert b.param_counts()["trainable"] == _n(b.parameters()) - first
+    assert v.conv1.weight.requires_grad
 
 
 # ---------------------------------------------------------------- missing weights, bad arguments
@@ -536,7 +562,13 @@ def test_config_file_matches_registry(name):
     assert cfg.weights is None and cfg.freeze_blocks == 0 and cfg.frozen is False and cfg.img_size == 224
     assert OmegaConf.to_container(cfg)["weights_dir"] == "${paths.weights_dir}"
     factory_args = set(inspect.signature(create_backbone).parameters)
+    clip_vit = spec.library == "open_clip" and spec.family == "vit"
+    if not clip_vit:
+        factory_args -= {"ln_post"}  # a CLIP-ViT-only choice
     assert set(cfg.keys()) - {"family", "mean", "std"} == factory_args
+    assert cfg.freeze_stem is False  # the authors' freezing: embeddings stay trainable
+    if clip_vit:
+        assert cfg.ln_post is False  # the authors' tokens, before the final LayerNorm
 
 
 # ---------------------------------------------------------------- paper backbones (slow)
@@ -560,7 +592,7 @@ def test_paper_backbone(name):
         assert out.cls is None
     b.freeze(frozen=True)
     assert b.param_counts()["trainable"] == 0
-    b.freeze(freeze_blocks=num_blocks)
+    b.freeze(freeze_blocks=num_blocks, freeze_stem=True)
     assert b.param_counts()["trainable"] == 0
 
 
@@ -569,7 +601,7 @@ def test_clip_vitb32_round_trip(tmp_path):
     _seed_all(3)
     saved = open_clip.create_model("ViT-B-32-quickgelu").eval()
     path = _save(saved, tmp_path / "clip_vitb32.safetensors")
-    b = create_backbone("clip_vitb32", weights_dir=tmp_path).eval()
+    b = create_backbone("clip_vitb32", weights_dir=tmp_path, ln_post=True).eval()
     x = _images(2, 224)
     with torch.no_grad():
         pooled, tokens = _clip_vit_reference(saved.visual, x)

@@ -150,7 +150,8 @@ def test_items_have_the_rectified_f_and_points_mapped_to_the_crop(synthetic_root
             assert ((p1 >= -0.5) & (p1 <= 223.5)).all() and ((p2 >= -0.5) & (p2 <= 223.5)).all()
             # The 6 px shift becomes 6 * 256 / 320 = 4.8 px after the resize; rows agree.
             assert torch.median(p1[:, 0] - p2[:, 0]).item() == pytest.approx(D * 256 / W, abs=0.05)
-            assert torch.abs(p1[:, 1] - p2[:, 1]).max().item() < 0.1
+            # SED = 2 dy^2 < 0.01 px^2 at full resolution (sed_resolution=full), scaled by 256 / H into the crop.
+            assert torch.abs(p1[:, 1] - p2[:, 1]).max().item() < (0.01 / 2) ** 0.5 * 256 / H + 1e-4
     meta = dm.val_set[0]["meta"]
     assert (meta["camera1"], meta["camera2"]) == (("image_0", "image_1") if pairing == "stereo" else ("image_0", "image_0"))
     assert meta["frame2"] - meta["frame1"] == (0 if pairing == "stereo" else 1)

@@ -229,17 +229,24 @@ class Backbone(nn.Module):
             raise RuntimeError(f"backbone {self.name!r}: no parameter matches the stem prefixes {list(stem)}")
         return groups
 
-    def freeze(self, freeze_blocks: int = 0, frozen: bool = False) -> None:
-        """Set which parameters train: the stem and the first ``freeze_blocks`` blocks, or everything.
+    def freeze(self, freeze_blocks: int = 0, frozen: bool = False, freeze_stem: bool = False) -> None:
+        """Set which parameters train: the first ``freeze_blocks`` blocks (and the stem), or everything.
 
-        ``freeze_blocks=0`` trains everything; ``freeze_blocks=num_blocks`` or ``frozen=True`` trains nothing.
-        Calling it again replaces the previous setting.
+        ``freeze_blocks=0`` trains everything; ``frozen=True`` trains nothing. With ``freeze_stem=False`` (the
+        authors' semantics) the stem (patch and position embeddings, class token, pre-LN; a CNN's first convs)
+        stays trainable whatever ``freeze_blocks`` is; ``freeze_stem=True`` freezes it together with the first
+        ``freeze_blocks`` blocks (nothing when ``freeze_blocks=0``). Calling it again replaces the previous setting.
         """
         if not 0 <= freeze_blocks <= self.num_blocks:
             raise ValueError(f"freeze_blocks={freeze_blocks} for backbone {self.name!r} is outside "
                              f"[0, {self.num_blocks}] (its number of {'blocks' if self.family == 'vit' else 'stages'})")
-        n_frozen_groups = len(self._groups) if frozen else (freeze_blocks + 1 if freeze_blocks else 0)
-        frozen_names = {n for g in self._groups[:n_frozen_groups] for n in g}
+        if frozen:
+            frozen_groups = self._groups
+        elif freeze_blocks == 0:
+            frozen_groups = []
+        else:
+            frozen_groups = self._groups[int(not freeze_stem) : freeze_blocks + 1]
+        frozen_names = {n for g in frozen_groups for n in g}
         for pname, p in self.model.named_parameters():
             p.requires_grad_(pname not in frozen_names)
         self.train(self.training)
@@ -336,24 +343,28 @@ class _TimmCNN(Backbone):
 
 
 class _OpenClipViT(Backbone):
-    """open_clip VisionTransformer: last-block tokens after ``ln_post`` via ``forward_intermediates``.
+    """open_clip VisionTransformer: last-block tokens via ``forward_intermediates``, before ``ln_post`` (as the
+    authors' HF ``CLIPVisionModel.last_hidden_state``) or, with ``ln_post=True``, after it.
 
-    The output projection ``proj`` maps only the pooled token into the joint text-image space; it is dropped.
+    The output projection ``proj`` maps only the pooled token into the joint text-image space; it is dropped,
+    and so is ``ln_post`` when it is not applied (every kept parameter must receive a gradient under DDP).
     """
 
-    def __init__(self, name: str, spec: BackboneSpec, visual: nn.Module, img_size: int):
+    def __init__(self, name: str, spec: BackboneSpec, visual: nn.Module, img_size: int, ln_post: bool = False):
         paper_params = _count(visual.parameters())
-        visual.prune_intermediate_layers(indices=1, prune_norm=False, prune_head=True)
+        use_ln_post = bool(ln_post)
+        visual.prune_intermediate_layers(indices=1, prune_norm=not use_ln_post, prune_head=True)
         super().__init__(
             name, spec, visual, img_size=img_size, stride=visual.patch_size[0], out_channels=visual.transformer.width,
             has_cls=True, paper_params=paper_params,
             stem=["conv1", "class_embedding", "positional_embedding", "ln_pre"],
             blocks=[f"transformer.resblocks.{i}" for i in range(len(visual.transformer.resblocks))],
         )
+        self.ln_post = use_ln_post
 
     def _features(self, x: Tensor) -> tuple[Tensor, Tensor | None]:
         out = self.model.forward_intermediates(
-            x, indices=1, normalize_intermediates=True, intermediates_only=True, output_extra_tokens=True)
+            x, indices=1, normalize_intermediates=self.ln_post, intermediates_only=True, output_extra_tokens=True)
         return out["image_intermediates"][0], out["image_intermediates_prefix"][0][:, 0]
 
 
@@ -500,7 +511,7 @@ def _resolve_weights(name: str, weights: str | os.PathLike | None, weights_dir: 
 
 def create_backbone(name: str, *, pretrained: bool = True, weights: str | os.PathLike | None = None,
                     weights_dir: str | os.PathLike = "weights", freeze_blocks: int = 0, frozen: bool = False,
-                    img_size: int = 224) -> Backbone:
+                    img_size: int = 224, freeze_stem: bool = False, ln_post: bool = False) -> Backbone:
     """Build a registered backbone.
 
     Args:
@@ -511,17 +522,23 @@ def create_backbone(name: str, *, pretrained: bool = True, weights: str | os.Pat
         weights: an explicit weight file (safetensors, or a ``torch.save`` state dict read with
             ``weights_only=True``) in the library's format, as written by :func:`download_weights`.
         weights_dir: folder of the default weight files.
-        freeze_blocks: freeze the stem/patch embedding and the first k blocks (ViT) or stages (CNN); 0 freezes
-            nothing. Must lie in ``[0, num_blocks]``.
+        freeze_blocks: freeze the first k blocks (ViT) or stages (CNN); 0 freezes nothing. Must lie in
+            ``[0, num_blocks]``.
         frozen: freeze the whole backbone.
+        freeze_stem: also freeze the stem (patch/position embeddings and pre-LN, or a CNN's first convs) when
+            ``freeze_blocks > 0``; False (the authors') keeps it trainable.
+        ln_post: CLIP ViTs only: take the tokens after the final LayerNorm ``ln_post``; False (the authors') takes
+            them before it.
         img_size: side in pixels of the square input; a multiple of the network stride (patch size or 32).
 
     Raises:
         ValueError: unknown name, ``weights`` given with ``pretrained=False``, ``freeze_blocks`` out of range,
-            or ``img_size`` not a multiple of the stride.
+            ``img_size`` not a multiple of the stride, or ``ln_post=True`` for a backbone that is not a CLIP ViT.
         WeightsNotFoundError: ``pretrained=True`` and the weight file is missing and cannot be downloaded.
     """
     spec = _get_spec(name)
+    if ln_post and (spec.library == "timm" or spec.family != "vit"):
+        raise ValueError(f"backbone.ln_post=true applies to CLIP ViTs only; {name!r} is not one (set ln_post=false)")
     if not pretrained and weights is not None:
         raise ValueError(f"weights={weights!s} given for backbone {name!r} with pretrained=False; "
                          f"set pretrained=True to load it or weights=None for a random initialization")
@@ -530,9 +547,11 @@ def create_backbone(name: str, *, pretrained: bool = True, weights: str | os.Pat
     if spec.library == "timm":
         backbone = (_TimmViT if spec.family == "vit" else _TimmCNN)(name, spec, model, img_size)
     else:
-        adapter = _OpenClipViT if spec.family == "vit" else _OpenClipResNet
-        backbone = adapter(name, spec, model.visual, img_size)
-    backbone.freeze(freeze_blocks=freeze_blocks, frozen=frozen)
+        if spec.family == "vit":
+            backbone = _OpenClipViT(name, spec, model.visual, img_size, ln_post=ln_post)
+        else:
+            backbone = _OpenClipResNet(name, spec, model.visual, img_size)
+    backbone.freeze(freeze_blocks=freeze_blocks, frozen=frozen, freeze_stem=freeze_stem)
     return backbone
 
 

@@ -18,7 +18,7 @@ from geo_transfer.models.backbones import create_backbone
 from geo_transfer.models.encoder import PairEncoder
 from geo_transfer.models.tasks import make_task
 
-BACKBONE_ARGS = ("pretrained", "weights", "weights_dir", "freeze_blocks", "frozen", "img_size")
+BACKBONE_ARGS = ("pretrained", "weights", "weights_dir", "freeze_blocks", "frozen", "img_size", "freeze_stem", "ln_post")
 FINETUNE_MODES = ("full", "head_conv", "head")
 
 log = logging.getLogger(__name__)
