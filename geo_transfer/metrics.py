@@ -11,7 +11,13 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from geo_transfer.geometry.epipolar import algebraic_distance, sampson_distance, symmetric_epipolar_distance
+from geo_transfer.geometry.epipolar import (
+    algebraic_distance,
+    algebraic_error,
+    sampson_distance,
+    symmetric_epipolar_distance,
+    symmetric_epipolar_error,
+)
 from geo_transfer.geometry.rigid import angle_error_deg, shift_error_px
 
 
@@ -82,3 +88,62 @@ class SampsonDistance(_EpipolarMetric):
     """Sampson error (squared, pixels^2), mean over pairs."""
 
     fn = staticmethod(sampson_distance)
+
+
+# --- point-pooled epipolar errors (the authors' aggregation) ---------------------------------------
+
+
+def pooled_batch_mean(per_point: Tensor, mask: Tensor) -> Tensor:
+    """Mean of ``per_point`` ``(B, N)`` over every valid point of the batch (``mask`` ``(B, N)``): one number.
+
+    NaN when the batch has no valid point. Pairs with many points weigh more than pairs with few, as in the
+    authors' code, which averages the per-point distances of a batch and then the batch values.
+    """
+    valid = mask & torch.isfinite(per_point)
+    if not valid.any():
+        return torch.tensor(float("nan"), dtype=torch.float64, device=per_point.device)
+    return per_point.double()[valid].mean()
+
+
+class _PooledEpipolarMetric(Metric):
+    """``update(F (B, 3, 3), pts1 (B, N, 2), pts2 (B, N, 2), mask (B, N))``: mean over the points of each batch,
+    then mean over batches (``sed_pooled``, ``ad_pooled``); :class:`SED` and friends average per pair instead.
+
+    The value depends on how the test pairs are batched (``data.batch_size``; under DDP each rank's batches).
+    """
+
+    full_state_update = False
+    higher_is_better = False
+    error: staticmethod
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.add_state("total", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+
+    def update(self, F: Tensor, pts1: Tensor, pts2: Tensor, mask: Tensor) -> None:
+        F, pts1, pts2 = F.detach().double(), pts1.detach().double(), pts2.detach().double()
+        valid = mask[..., None]
+        pts1 = torch.where(valid, pts1, torch.zeros_like(pts1))
+        pts2 = torch.where(valid, pts2, torch.zeros_like(pts2))
+        value = pooled_batch_mean(type(self).error(F, pts1, pts2), mask)
+        if torch.isfinite(value):
+            self.total += value
+            self.count += 1
+
+    def compute(self) -> Tensor:
+        if self.count == 0:
+            return torch.tensor(float("nan"), dtype=torch.float64)
+        return self.total / self.count
+
+
+class SEDPooled(_PooledEpipolarMetric):
+    """Squared SED (pixels² of the network input), mean over the points of a batch, then over batches."""
+
+    error = staticmethod(symmetric_epipolar_error)
+
+
+class AlgebraicPooled(_PooledEpipolarMetric):
+    """``|x2^T F x1|`` (F Frobenius-normalized), mean over the points of a batch, then over batches."""
+
+    error = staticmethod(algebraic_error)

@@ -225,7 +225,9 @@ def apply_budget(cfg: DictConfig, n_train: int) -> None:
         ``steps``: ``trainer.max_steps`` optimizer steps at every size, validating every
         ``trainer.val_check_interval`` steps (the project default).
         ``epochs``: ``epochs_for(n_train, budget.epochs)`` epochs, validating every
-        ``budget.val_every_n_epochs`` epochs (at the epoch's end), as the authors' code did.
+        ``budget.val_every_n_epochs`` epochs (at the epoch's end), as the authors' code did. Both may be one
+        number or a ``{size: value}`` table. ``budget.patience_epochs`` (optional, number or table) sets the
+        early-stopping patience in epochs: ``ceil(patience_epochs / val_every_n_epochs)`` validation rounds.
 
     Raises:
         ValueError: an unknown mode.
@@ -240,12 +242,22 @@ def apply_budget(cfg: DictConfig, n_train: int) -> None:
         raise ValueError(f"budget.mode={mode!r} is unknown; choose steps or epochs")
     epochs = OmegaConf.to_container(budget.epochs) if OmegaConf.is_config(budget.epochs) else budget.epochs
     n_epochs = epochs_for(n_train, epochs)
+    every = epochs_for(n_train, _table(budget.get("val_every_n_epochs", 1)))
     with open_dict(cfg):
         cfg.trainer.max_epochs = n_epochs
         cfg.trainer.max_steps = -1
-        cfg.trainer.check_val_every_n_epoch = int(budget.get("val_every_n_epochs", 1))
+        cfg.trainer.check_val_every_n_epoch = every
         cfg.trainer.val_check_interval = 1.0
-    log.info("budget: %d epochs for %d training pairs", n_epochs, n_train)
+        patience = budget.get("patience_epochs")
+        stopping = cfg.get("callbacks", {}).get("early_stopping") if cfg.get("callbacks") else None
+        if patience is not None and stopping:
+            stopping.patience = -(-epochs_for(n_train, _table(patience)) // every)
+    log.info("budget: %d epochs for %d training pairs, validating every %d", n_epochs, n_train, every)
+
+
+def _table(value: Any) -> Any:
+    """A plain int or dict from a config value (budget entries are a number or a ``{size: value}`` table)."""
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
 # --- cross-domain initialisation -------------------------------------------------------------

@@ -149,11 +149,16 @@ def test_bad_epoch_budgets_are_rejected(bad):
 
 
 def test_epoch_budget_sets_the_trainer(tmp_path):
-    cfg = compose(["experiment=rigid_grid", "budget.mode=epochs"], tmp_path)
-    apply_budget(cfg, 300)  # 256 <= 300 < 512 in the rigid_grid table
+    cfg = compose(["experiment=rigid_grid"], tmp_path)  # mode=epochs is the grids' default
+    apply_budget(cfg, 300)  # rigid: the authors' 400 epochs at every size
     t = cfg.trainer
-    assert (t.max_epochs, t.max_steps, t.check_val_every_n_epoch, t.val_check_interval) == (100, -1, 1, 1.0)
-    steps = compose(["experiment=rigid_grid"], tmp_path)
+    assert (t.max_epochs, t.max_steps, t.check_val_every_n_epoch, t.val_check_interval) == (400, -1, 1, 1.0)
+    assert cfg.callbacks.early_stopping.patience == 40  # patience_epochs / val_every_n_epochs
+    cfg = compose(["experiment=kitti_grid"], tmp_path)
+    apply_budget(cfg, 300)  # 256 <= 300 < 512 in the F tables: 250 epochs, validated every 5, patience 100 epochs
+    t = cfg.trainer
+    assert (t.max_epochs, t.check_val_every_n_epoch, cfg.callbacks.early_stopping.patience) == (250, 5, 20)
+    steps = compose(["experiment=rigid_grid", "budget.mode=steps"], tmp_path)
     before = OmegaConf.to_container(steps.trainer)
     apply_budget(steps, 300)
     assert OmegaConf.to_container(steps.trainer) == before  # mode=steps: trainer.max_steps as configured
@@ -183,9 +188,12 @@ EXPERIMENTS = {
     "flyingthings_grid": ("fmatrix", "FlyingThingsDataModule",
                           {"backbone": PAPER_BACKBONES, "data.n": ["2166", "1024", "512", "256", "128", "64", "32"],
                            "data.split": ["0", "1", "2"]}),
-    "freeze_grid": ("rigid", "ImagenetteDataModule",
-                    {"backbone": ["clip_vitb32"], "backbone.freeze_blocks": ["0", "4", "8", "12"],
-                     "data.n": ["4048", "1048", "256", "64"], "data.split": ["0", "1"]}),
+    "freeze_grid": ("fmatrix", "KittiDataModule",
+                    {"backbone": ["clip_vitb32"], "backbone.freeze_blocks": ["0", "4", "8"],
+                     "data.n": ["2166", "1024", "512", "256", "128", "64", "32"], "data.split": ["0", "1", "2"]}),
+    "rigid_hparams": ("rigid", "ImagenetteDataModule",
+                      {"backbone": PAPER_BACKBONES, "optim.lr": ["6e-5", "1e-4"], "data.batch_size": ["32", "4"],
+                       "data.n": ["4048"], "data.split": ["0"]}),
     "ablation": ("rigid", "ImagenetteDataModule",
                  {"backbone": ["clip_vitb32"], "encoder.features": ["conv", "spatial", "gap", "cls"],
                   "encoder.inputs": ["both", "transformed", "both_hadamard", "hadamard"], "data.n": ["1048"],
@@ -204,7 +212,8 @@ def test_experiment_grid_and_job_directories(name):
     assert cfg.task.name == task and cfg.data._target_.endswith(data)
     assert _grid(cfg) == grid
     assert cfg.resume is True and cfg.force is False
-    assert cfg.callbacks.early_stopping.monitor == cfg.task.monitor  # early stopping on the val metric
+    # the grids stop early on the val loss (the authors'); cross-domain fine-tuning on the task's val metric
+    assert cfg.callbacks.early_stopping.monitor == ("val/loss" if name != "cross_domain" else cfg.task.monitor)
     assert cfg.hydra.sweep.dir == f"/logs/multiruns/{name}"
     assert cfg.hydra.sweep.subdir == "data.split=1"  # deterministic: the job's own overrides
 
@@ -218,7 +227,8 @@ def test_experiment_job_config_resolves(name, tmp_path):
 
 def test_kitti_grid_backbone_choice_and_flyingthings_inherit(tmp_path):
     cfg = compose(["experiment=flyingthings_grid", "backbone=clip_rn101"], tmp_path)
-    assert cfg.backbone.name == "clip_rn101" and cfg.task.loss.beta == 10.0 and cfg.budget.mode == "steps"
+    assert cfg.backbone.name == "clip_rn101" and cfg.task.loss.beta == 10.0 and cfg.budget.mode == "epochs"
+    assert cfg.data.batch_size == 8 and cfg.budget.epochs[2048] == 60  # kitti_grid's F protocol
 
 
 def test_freeze_and_ablation_settings_compose(tmp_path):

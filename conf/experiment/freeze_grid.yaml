@@ -1,10 +1,13 @@
 # @package _global_
-# How much of CLIP ViT-B/32 to fine-tune: the patch embedding and the first k of its 12 blocks frozen
-# (k = 0: all trained, k = 12: backbone fully frozen, only the encoder convs and head train) x sizes x splits.
-#   python train.py -m experiment=freeze_grid                     # 4 x 4 x 2 = 32 jobs, rigid task on Imagenette
-#   python train.py -m experiment=freeze_grid task=fmatrix data=kitti data.n=2166,256,32 data.split=0,1,2
+# How much of CLIP ViT-B/32 to fine-tune, as the paper's figure: the F task on KITTI with the first k of its
+# 12 transformer blocks frozen, k in {0, 4, 8} (the authors' params.py FROZEN_LAYERS), x sizes x splits. By default
+# (backbone.freeze_stem=false, the authors') the patch / position embeddings and the pre-LN stay trainable.
+#   python train.py -m experiment=freeze_grid                     # 3 x 7 x 3 = 63 jobs
+#   python train.py -m experiment=freeze_grid backbone.freeze_stem=true            # our variant: stem frozen too
+# The rigid variant (Imagenette, rigid_grid's sizes and splits):
+#   python train.py -m experiment=freeze_grid task=rigid data=imagenette data.n=4048,1048,256,64 data.split=0,1
 defaults:
-  - rigid_grid
+  - kitti_grid
   - override /backbone: clip_vitb32
   - _self_
 
@@ -14,4 +17,4 @@ hydra:
   sweeper:
     params:
       backbone: clip_vitb32
-      backbone.freeze_blocks: 0,4,8,12
+      backbone.freeze_blocks: 0,4,8

@@ -14,6 +14,8 @@ defaults:
   - override /logger: none
   - _self_
 
+budget:
+  mode: steps              # trainer.max_steps below, not the grids' epoch tables
 encoder:
   conv_channels: [16, 32]  # the paper's [256, 512] would dwarf the tiny backbones
 task:

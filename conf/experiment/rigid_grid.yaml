@@ -5,8 +5,8 @@
 # Any grid axis can be overridden: python train.py -m experiment=rigid_grid data.n=64,256 backbone=dino_vitb16
 #
 # This file is also the protocol the other studies share (kitti_grid, flyingthings_grid, freeze_grid,
-# ablation, mini_study extend it): early stopping on the val metric, the best-val checkpoint tested,
-# the training budget, and fixed job directories, so that running a sweep again skips its completed
+# ablation, mini_study extend it): early stopping on the val loss, the best-val checkpoint tested,
+# the training budget (epochs per data size; `python -m geo_transfer.sweeps plan experiment=rigid_grid` prints it), and fixed job directories, so that running a sweep again skips its completed
 # jobs and resumes its interrupted ones (geo_transfer/sweeps.py).
 defaults:
   - override /data: imagenette
@@ -17,17 +17,16 @@ resume: true               # an interrupted job continues from <job dir>/checkpo
 force: false               # true: discard a job's metrics.json and checkpoints and train it again
 
 budget:
-  mode: steps              # steps: trainer.max_steps optimizer steps at every size | epochs: the table below
-  epochs:                  # mode=epochs: training pairs -> epochs, the entry of the largest size <= n.
-    32: 300                # The paper trains a number of epochs per size but does not list them; these
-    64: 200                # are our choice, about 300 to 2500 optimizer steps at batch 32.
-    128: 150
-    256: 100
-    512: 70
-    1024: 50
-    2048: 30
-    4048: 20
-  val_every_n_epochs: 1    # mode=epochs: validate (and checkpoint) at the end of every k-th epoch
+  mode: epochs             # epochs: the tables below (default) | steps: trainer.max_steps optimizer steps at every size
+  epochs: 400              # rigid: the authors' 400 epochs at every size (AffineRegressor.py num_epochs), cut short
+                           # by early stopping; a {size: epochs} table (kitti_grid) takes the largest size <= n
+  val_every_n_epochs: 1    # validate (and checkpoint) at the end of every k-th epoch (authors: every epoch)
+  patience_epochs: 40      # early stopping after this many epochs without a lower val loss (ours; the authors
+                           # stop on the val loss too but their patience is not in the public code)
+
+callbacks:
+  early_stopping:
+    monitor: val/loss      # the authors' stopping rule: the val loss (checkpoints follow task.monitor)
 
 hydra:
   sweep:

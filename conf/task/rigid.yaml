@@ -10,4 +10,4 @@ task:
   loss:
     alpha: 10.0              # L = MSE(theta) + Huber(theta) + alpha * (MSE(s) + Huber(s)); paper alpha = 10
     delta: 1.0               # Huber threshold in normalized units
-  monitor: val/shift_l2_px   # checkpoint selection and early stopping
+  monitor: val/loss          # checkpoint selection (the authors: by the val loss) | val/shift_l2_px

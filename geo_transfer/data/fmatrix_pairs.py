@@ -406,6 +406,7 @@ class FundamentalDataModule(PairDataModule):
 
     def _report_no_points(self, stage: str, skipped: int, total: int) -> None:
         self.skipped["no_points"] += skipped
+        self.skipped[f"no_points_{stage}"] = self.skipped.get(f"no_points_{stage}", 0) + skipped
         if skipped:
             log.warning(
                 "data=%s %s: skipped %d of %d pairs with fewer than %d correspondences consistent with the GT F",
@@ -546,6 +547,8 @@ class FundamentalDataModule(PairDataModule):
             n_test=len(self.test_set),
             skipped_degenerate=self.skipped.get("degenerate", 0),
             skipped_no_points=self.skipped.get("no_points", 0),
+            # test pairs left out of every score (model and baselines alike) for too few correspondences
+            test_skipped_no_points=self.skipped.get("no_points_test", 0),
         )
         if self.pairing == "sequential":
             out["frame_gap"] = self.frame_gap

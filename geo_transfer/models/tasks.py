@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from geo_transfer.data.images import to_uint8
 from geo_transfer.geometry.rigid import denormalize_rigid, image_center, rigid_matrix
-from geo_transfer.metrics import SED, AlgebraicDistance, AngleMAEDeg, SampsonDistance, ShiftL2Px
+from geo_transfer.metrics import SED, AlgebraicDistance, AlgebraicPooled, AngleMAEDeg, SampsonDistance, SEDPooled, ShiftL2Px
 from geo_transfer.models.heads import FundamentalHead, RigidHead
 from geo_transfer.models.losses import fundamental_loss, rigid_loss
 
@@ -94,7 +94,9 @@ class FundamentalTask:
         return fundamental_loss(pred, batch["F"], batch["pts1"], batch["pts2"], batch["pts_mask"], **self.loss_cfg)
 
     def make_metrics(self) -> nn.ModuleDict:
-        return nn.ModuleDict({"sed": SED(), "ad": AlgebraicDistance(), "sampson": SampsonDistance()})
+        metrics = nn.ModuleDict({"sed": SED(), "ad": AlgebraicDistance(), "sampson": SampsonDistance()})
+        metrics.update(pooled_metrics())
+        return metrics
 
     def update_metrics(self, metrics: nn.ModuleDict, pred: Tensor, batch: dict) -> None:
         for m in metrics.values():
@@ -121,6 +123,12 @@ class FundamentalTask:
                 cv2.circle(a, (round(x), round(y)), 3, (255, 220, 0), -1, cv2.LINE_AA)
             rows.append(np.concatenate([a, b], axis=1))
         return np.concatenate(rows, axis=0)
+
+
+def pooled_metrics() -> dict[str, nn.Module]:
+    """``sed_pooled`` and ``ad_pooled``: SED and AD averaged as the authors do (points of a batch, then batches),
+    reported beside the per-pair ``sed`` and ``ad`` for the model and every baseline."""
+    return {"sed_pooled": SEDPooled(), "ad_pooled": AlgebraicPooled()}
 
 
 TASKS = {"rigid": RigidTask, "fmatrix": FundamentalTask}
