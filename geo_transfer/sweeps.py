@@ -356,3 +356,9 @@ def check_ddp_launch(
             "re-run the whole sweep in every rank. Use hydra/launcher=slurm (tasks_per_node = trainer.devices), "
             "or trainer.strategy=ddp_spawn for a local sweep, or run the job on its own without -m."
         )
+
+
+if __name__ == "__main__":  # python -m geo_transfer.sweeps plan experiment=<grid>: see geo_transfer/plan.py
+    from geo_transfer.plan import main
+
+    raise SystemExit(main())
