@@ -108,6 +108,8 @@ def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any
         "source": cfg.get("source"),
         "zero_shot": bool(cfg.get("zero_shot", False)),
         "params": model.param_counts(),
+        # F data: test pairs left out of every score (model and baselines) for too few correspondences
+        **{k: d[k] for k in ("test_skipped_no_points", "subset_mode") if k in d},
     }
 
 
