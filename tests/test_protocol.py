@@ -274,3 +274,25 @@ def test_rigid_hparam_search_is_lr_by_batch(tmp_path):
     assert sorted((j.batch, j.name.split("optim.lr=")[1]) for j in jobs) == [(4, "1e-4"), (4, "6e-5"), (32, "1e-4"),
                                                                           (32, "6e-5")]
     assert OmegaConf.to_container(compose(["experiment=rigid_hparams"], tmp_path).optim)["lr"] == 1e-4
+
+
+# --- results tables ------------------------------------------------------------------------------------------
+
+
+def test_summary_shows_the_pooled_table_beside_the_per_pair_one(tmp_path):
+    from test_results import _record, _write_run
+
+    from geo_transfer.results.collect import collect_runs
+    from geo_transfer.results.report import summary_markdown
+
+    for split in (0, 1):
+        test = {"sed": 1.0 + split, "sed_pooled": 3.0 + split, "ad": 0.1, "ad_pooled": 0.2}
+        baselines = {"constant": {"sed": 5.0, "sed_pooled": 7.0}, "gt": {"sed": 0.2, "sed_pooled": 0.3}}
+        record = _record("fmatrix", "kitti", "stereo", "dino_vitb16", 32, split, test, baselines)
+        _write_run(tmp_path / str(split), record, record["overrides"])
+    runs = collect_runs([tmp_path])
+    text = summary_markdown(runs.df)
+    titles = [line for line in text.splitlines() if line.startswith("## ")]
+    assert any(t.endswith("test sed") for t in titles) and any(t.endswith("test sed_pooled") for t in titles)
+    assert "3.5" in text.split("test sed_pooled")[1]  # the model's pooled mean over the two splits
+    assert "test sed_pooled" not in summary_markdown(runs.df, metric="sed")  # an explicit metric: that table only

@@ -77,9 +77,10 @@ def summary_sections(df: pd.DataFrame, metric: str | None = None) -> list[Sectio
     """
     sections = []
     for keys, rows, name in metric_groups(main_runs(df), GROUP_COLUMNS, metric):
-        table = summary_table(rows, name, by=("backbone",), baselines=True)
-        title = group_title(keys) + f", test {name}"
-        sections.append(Section("main", title, table, f"{title}; {describe_setting(rows)}"))
+        for shown in (name, *pooled_twin(rows, name, metric)):
+            table = summary_table(rows, shown, by=("backbone",), baselines=True)
+            title = group_title(keys) + f", test {shown}"
+            sections.append(Section("main", title, table, f"{title}; {describe_setting(rows)}"))
     for kind, selected, by in (
         ("freeze", freeze_runs(df), ("backbone", "freeze_blocks")),
         ("ablation", ablation_runs(df), ("backbone", "features", "inputs")),
@@ -103,6 +104,14 @@ def summary_sections(df: pd.DataFrame, metric: str | None = None) -> list[Sectio
         title = f"cross-domain {group_title(keys)}, test {name}"
         sections.append(Section("crossdomain", title, summary_table(rows, name, by=("method",)), title))
     return sections
+
+
+def pooled_twin(rows: pd.DataFrame, name: str, metric: str | None) -> list[str]:
+    """``[<name>_pooled]`` when the runs report the authors' point-pooled variant of the table's metric
+    (``sed_pooled`` beside ``sed``) and no metric was asked for explicitly; else ``[]``."""
+    twin = f"{name}_pooled"
+    has = f"test_{twin}" in rows.columns and rows[f"test_{twin}"].notna().any()
+    return [twin] if metric is None and has else []
 
 
 def ttest_table(df: pd.DataFrame, metric: str | None = None) -> pd.DataFrame:
