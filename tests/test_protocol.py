@@ -16,12 +16,13 @@ from omegaconf import OmegaConf
 from test_data_kitti import H, W, make_kitti, real_dm
 from test_data_kitti import kitti_dm as synthetic_dm
 
-from conftest import compose
 from geo_transfer.data.images import Jitter
 from geo_transfer.data.subsets import proportional_quotas, window_anchor, window_growth_order
 from geo_transfer.metrics import SED, AlgebraicPooled, SEDPooled
 from geo_transfer.plan import JobPlan, format_plan, grid_jobs, main, plan, steps_per_epoch
 from geo_transfer.training import train
+
+from conftest import compose
 
 # --- composed defaults ---------------------------------------------------------------------------------------
 
@@ -124,7 +125,7 @@ def test_real_kitti_window_subsets_are_contiguous_nested_and_disjoint(shared_dat
             assert frames[-1] - frames[0] == n - 1  # contiguous
             frames_by_n[n] = set(frames)
         sizes = sorted(frames_by_n)
-        assert all(frames_by_n[a] <= frames_by_n[b] for a, b in zip(sizes, sizes[1:]))  # nested across sizes
+        assert all(frames_by_n[a] <= frames_by_n[b] for a, b in zip(sizes, sizes[1:], strict=False))  # nested
         seen[split] = frames_by_n[7]
     assert not (seen[0] & seen[1]) and not (seen[1] & seen[2]) and not (seen[0] & seen[2])  # disjoint splits
     random = real_dm(root, tmp_path, n=3, split=1, n_splits=3, subset_mode="random")

@@ -37,7 +37,13 @@ from geo_transfer.data.correspondences import (
     Points,
 )
 from geo_transfer.data.images import Jitter, build_image_array, read_image, to_tensor
-from geo_transfer.data.subsets import SUBSET_MODES, contiguous_parts, few_shot_subset, proportional_quotas, window_orders
+from geo_transfer.data.subsets import (
+    SUBSET_MODES,
+    contiguous_parts,
+    few_shot_subset,
+    proportional_quotas,
+    window_orders,
+)
 from geo_transfer.geometry.fundamental import (
     check_nondegenerate,
     fundamental_from_pose,

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+
 @dataclass(frozen=True)
 class Jitter:
     """Photometric augmentation of a training image (the two images of a pair are jittered independently).

@@ -15,7 +15,15 @@ from torch import Tensor, nn
 
 from geo_transfer.data.images import to_uint8
 from geo_transfer.geometry.rigid import denormalize_rigid, image_center, rigid_matrix
-from geo_transfer.metrics import SED, AlgebraicDistance, AlgebraicPooled, AngleMAEDeg, SampsonDistance, SEDPooled, ShiftL2Px
+from geo_transfer.metrics import (
+    SED,
+    AlgebraicDistance,
+    AlgebraicPooled,
+    AngleMAEDeg,
+    SampsonDistance,
+    SEDPooled,
+    ShiftL2Px,
+)
 from geo_transfer.models.heads import FundamentalHead, RigidHead
 from geo_transfer.models.losses import fundamental_loss, rigid_loss
 
