@@ -106,6 +106,8 @@ def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any
         "weights": {"pretrained": bool(cfg.backbone.get("pretrained", False)),
                     **weights_record(model.backbone, cfg.get("init_ckpt") or cfg.get("ckpt_path"))},
         **skipped_pairs(d),
+        # F data: test pairs left out of every score (model and baselines) for too few correspondences
+        **{k: d[k] for k in ("test_skipped_no_points", "subset_mode") if k in d},
     }
 
 

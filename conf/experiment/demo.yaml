@@ -18,7 +18,7 @@ seed: 0
 finetune: full
 backbone:
   freeze_blocks: 4         # stem + the first 4 of 7 stages fixed, the last 3 stages fine-tuned (as in the
-                           # paper's freezing study); it also keeps the step cheap on a CPU
+  freeze_stem: true        # paper's freezing study); it also keeps the step cheap on a CPU
   img_size: 224            # paper
 # Training a new head and the last stages in a few hundred steps needs these departures from the paper's settings:
 optim:
@@ -45,6 +45,7 @@ data:
     contrast: 0.2
     blur_prob: 0.5
     blur_sigma: [0.1, 1.5]
+    blur_kernel: null      # sized from sigma
   n: null                  # all training tiles of the 14 training photos
   batch_size: 8            # 16 images a step (two per pair): the step is the cost on a CPU
   num_workers: 1

@@ -19,8 +19,10 @@ from geo_transfer.metrics import (
     POSE_METRIC_KEYS,
     SED,
     AlgebraicDistance,
+    AlgebraicPooled,
     AngleMAEDeg,
     SampsonDistance,
+    SEDPooled,
     ShiftL2Px,
     pose_metrics,
     update_pose_metrics,
@@ -107,7 +109,7 @@ class FundamentalTask:
         return fundamental_loss(pred, batch["F"], batch["pts1"], batch["pts2"], batch["pts_mask"], **self.loss_cfg)
 
     def make_metrics(self) -> nn.ModuleDict:
-        metrics = {"sed": SED(), "ad": AlgebraicDistance(), "sampson": SampsonDistance()}
+        metrics = {"sed": SED(), "ad": AlgebraicDistance(), "sampson": SampsonDistance(), **pooled_metrics()}
         if self.pose_metrics:
             metrics.update(pose_metrics())
         return nn.ModuleDict(metrics)
@@ -140,6 +142,12 @@ class FundamentalTask:
                 cv2.circle(a, (round(x), round(y)), 3, (255, 220, 0), -1, cv2.LINE_AA)
             rows.append(np.concatenate([a, b], axis=1))
         return np.concatenate(rows, axis=0)
+
+
+def pooled_metrics() -> dict[str, nn.Module]:
+    """``sed_pooled`` and ``ad_pooled``: SED and AD averaged as the authors do (points of a batch, then batches),
+    reported beside the per-pair ``sed`` and ``ad`` for the model and every baseline."""
+    return {"sed_pooled": SEDPooled(), "ad_pooled": AlgebraicPooled()}
 
 
 TASKS = {"rigid": RigidTask, "fmatrix": FundamentalTask}
