@@ -55,7 +55,9 @@ def summary(metrics: dict) -> str:
     """A short table of the test metrics beside every baseline, and where the outputs are."""
     test = {k: v for k, v in metrics.get("test", {}).items() if k != "loss"}
     baselines = metrics.get("baselines", {})
-    head = f"{'metric':<16}{'model':>11}" + "".join(f"{b:>13}" for b in baselines)
+    widths = {b: max(13, len(b) + 2) for b in baselines}  # a column as wide as its name: sift_magsac_full
+    kw = max([16, *(len(k) + 2 for k in test)])  # and pose_skipped_small_t
+    head = f"{'metric':<{kw}}{'model':>11}" + "".join(f"{b:>{widths[b]}}" for b in baselines)
     if baselines:
         ref = next(iter(baselines))
         head += f"   model/{ref}"
@@ -66,7 +68,7 @@ def summary(metrics: dict) -> str:
         "-" * len(head),
     ]
     for k, v in test.items():
-        row = f"{k:<16}{v:>11.4g}" + "".join(f"{b.get(k, float('nan')):>13.4g}" for b in baselines.values())
+        row = f"{k:<{kw}}{v:>11.4g}" + "".join(f"{m.get(k, float('nan')):>{widths[b]}.4g}" for b, m in baselines.items())
         if baselines:
             r = baselines[ref].get(k)
             row += f"   {v / r:>.3f}" if r else "   -"

@@ -106,16 +106,19 @@ def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any
         "weights": {"pretrained": bool(cfg.backbone.get("pretrained", False)),
                     **weights_record(model.backbone, cfg.get("init_ckpt") or cfg.get("ckpt_path"))},
         **skipped_pairs(d),
-        # F data: test pairs left out of every score (model and baselines) for too few correspondences
-        **{k: d[k] for k in ("test_skipped_no_points", "subset_mode") if k in d},
     }
 
 
 def skipped_pairs(described: dict[str, Any]) -> dict[str, Any]:
     """``{"skipped_pairs": {...}}``: the pairs a data module left out at setup and why (e.g. ``degenerate``:
-    a baseline under ``data.min_baseline``, too little translation for an F or a pose direction); empty if none."""
+    a baseline under ``data.min_baseline``, too little translation for an F or a pose direction; ``no_points``,
+    per stage ``no_points_test``: too few correspondences consistent with the GT F); empty if none. F data also
+    gives ``test_skipped_no_points`` (test pairs left out of every score, model and baselines alike) and
+    ``subset_mode``."""
     counts = {k[len("skipped_"):]: v for k, v in described.items() if k.startswith("skipped_")}
-    return {"skipped_pairs": counts} if counts else {}
+    out: dict[str, Any] = {"skipped_pairs": counts} if counts else {}
+    out.update({k: described[k] for k in ("test_skipped_no_points", "subset_mode") if k in described})
+    return out
 
 
 def _overrides() -> list[str]:

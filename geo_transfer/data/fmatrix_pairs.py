@@ -604,8 +604,8 @@ class FundamentalDataModule(PairDataModule):
             subset_mode=self.subset_mode,
             n_val=len(self.val_set),
             n_test=len(self.test_set),
-            skipped_degenerate=self.skipped.get("degenerate", 0),
-            skipped_no_points=self.skipped.get("no_points", 0),
+            # skipped_degenerate, skipped_no_points and per stage skipped_no_points_test, ...
+            **{f"skipped_{k}": v for k, v in {"degenerate": 0, "no_points": 0, **self.skipped}.items()},
             # test pairs left out of every score (model and baselines alike) for too few correspondences
             test_skipped_no_points=self.skipped.get("no_points_test", 0),
         )
