@@ -626,3 +626,22 @@ def test_notebook_runs_top_to_bottom(sweep, tmp_path, monkeypatch):
         for out in cell.get("outputs", [])
     )
     assert f"{N_COMPLETED} completed" in text and "dino_vitb16" in text
+
+
+def test_init_curves_one_line_per_initialization(tmp_path):
+    from geo_transfer.results.figures import plot_init_curves
+
+    root = tmp_path / "sweep"
+    for i, (pretrained, n) in enumerate((p, n) for p in (True, False) for n in (32, 128)):
+        sed = (1.0 if pretrained else 2.0) * (32 / n) ** 0.5
+        record = _record("fmatrix", "sample", "stereo", "resnet50", n, 0, {"sed": sed}, {"constant": {"sed": 3.0}},
+                         weights={"pretrained": pretrained})
+        record["overrides"] = [*record["overrides"], f"backbone.pretrained={pretrained}"]
+        _write_run(root / str(i), record, record["overrides"])
+    df = collect_runs(root).df
+    assert sorted(df["pretrained"].tolist()) == [False, False, True, True]
+    paths = plot_init_curves(df, tmp_path / "fig", "sed")
+    assert [p.name for p in paths] == ["init_fmatrix_sample_stereo_sed.png"]
+    _assert_png(paths[0])
+    # without a random-init twin there is nothing to compare: skipped, no file
+    assert plot_init_curves(df[df["pretrained"]], tmp_path / "none", "sed") == []

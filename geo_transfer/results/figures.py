@@ -70,27 +70,35 @@ def plot_learning_curves(
     if runs.empty:
         return _skip("learning curves", "no in-domain runs")
     styles = backbone_styles(df)
+
+    def draw(ax, rows, column):
+        for backbone, curve in rows.groupby("backbone"):
+            _curve(ax, curve, "n_train", column, label=backbone, **styles[backbone])
+
+    return _size_curves(runs, metric, draw, "curve", "solid: ViT, dashed: CNN", out_dir, pdf)
+
+
+def _size_curves(runs: pd.DataFrame, metric, draw, kind: str, legend: str, out_dir, pdf: bool) -> list[Path]:
+    """One figure of metric vs training size (log x) per (task, data, pairing, metric) group of ``runs``:
+    ``draw(ax, rows, column)`` draws the lines, the group's baselines are added as horizontal lines (a
+    baseline's level is its mean over all test sets of the group); files ``<kind>_<group>_<metric>``."""
     paths: list[Path] = []
     for keys, rows in groups(runs, GROUP_COLUMNS):
         names = [metric] if isinstance(metric, str) else list(metric or test_metrics(rows))
         for name in names:
             column = f"test_{name}"
             if column not in rows or rows[column].isna().all():
-                _skip(f"learning curve {group_title(keys)}", f"no values of {name}")
+                _skip(f"{kind} {group_title(keys)}", f"no values of {name}")
                 continue
             fig, (ax,) = _figure(1, width=5.6)
-            for backbone, curve in rows.groupby("backbone"):
-                _curve(ax, curve, "n_train", column, label=backbone, **styles[backbone])
+            draw(ax, rows, column)
             for i, baseline in enumerate(baseline_order(baseline_names(rows, name))):
-                level = baseline_values(rows, baseline, name).mean()
-                label = baseline_label(baseline, keys["task"])
-                ax.axhline(
-                    level, color="0.35", lw=1.2, ls=_BASELINE_STYLES[i % len(_BASELINE_STYLES)], label=label
-                )
+                ax.axhline(baseline_values(rows, baseline, name).mean(), color="0.35", lw=1.2,
+                           ls=_BASELINE_STYLES[i % len(_BASELINE_STYLES)], label=baseline_label(baseline, keys["task"]))
             _size_axis(ax, rows["n_train"])
             ax.set(ylabel=name, title=group_title(keys))
-            _legend(ax, title="solid: ViT, dashed: CNN")
-            paths += _save(fig, out_dir, slug("curve", *keys.values(), name), pdf)
+            _legend(ax, title=legend)
+            paths += _save(fig, out_dir, slug(kind, *keys.values(), name), pdf)
     return paths
 
 
@@ -330,27 +338,14 @@ def plot_init_curves(
     if runs.empty:
         return _skip("init curves", "no backbone trained both pretrained and from a random initialization")
     styles = backbone_styles(df)
-    paths: list[Path] = []
-    for keys, rows in groups(runs, GROUP_COLUMNS):
-        names = [metric] if isinstance(metric, str) else list(metric or test_metrics(rows))
-        for name in names:
-            column = f"test_{name}"
-            if column not in rows or rows[column].isna().all():
-                _skip(f"init curve {group_title(keys)}", f"no values of {name}")
-                continue
-            fig, (ax,) = _figure(1, width=5.6)
-            for (backbone, pretrained), curve in rows.groupby(["backbone", "pretrained"]):
-                label = f"{backbone}, {'pretrained' if pretrained else 'random init'}"
-                _curve(ax, curve, "n_train", column, label=label, color=styles[backbone]["color"],
-                       ls="-" if pretrained else "--")
-            for i, baseline in enumerate(baseline_order(baseline_names(rows, name))):
-                ax.axhline(baseline_values(rows, baseline, name).mean(), color="0.35", lw=1.2,
-                           ls=_BASELINE_STYLES[i % len(_BASELINE_STYLES)], label=baseline_label(baseline, keys["task"]))
-            _size_axis(ax, rows["n_train"])
-            ax.set(ylabel=name, title=group_title(keys))
-            _legend(ax, title="solid: pretrained, dashed: random init")
-            paths += _save(fig, out_dir, slug("init", *keys.values(), name), pdf)
-    return paths
+
+    def draw(ax, rows, column):
+        for (backbone, pretrained), curve in rows.groupby(["backbone", "pretrained"]):
+            label = f"{backbone}, {'pretrained' if pretrained else 'random init'}"
+            _curve(ax, curve, "n_train", column, label=label, color=styles[backbone]["color"],
+                   ls="-" if pretrained else "--")
+
+    return _size_curves(runs, metric, draw, "init", "solid: pretrained, dashed: random init", out_dir, pdf)
 
 
 def plot_all(
