@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
+from lightning.pytorch import Callback as _LightningCallback
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF_DIR = ROOT / "conf"
@@ -85,3 +86,17 @@ def compose(overrides: list[str], tmp_path: Path, config_name: str = "train"):
         cfg.paths.weights_dir = str(tmp_path / "weights")
         cfg.paths.log_dir = str(tmp_path / "logs")
     return cfg
+
+
+class StopAtStep(_LightningCallback):
+    """Raise after optimizer step ``step`` (after the checkpoint of an earlier validation) while ``armed``
+    (the resumed run carries the same callback, so that its config is the interrupted run's)."""
+
+    armed = True
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, *args) -> None:
+        if StopAtStep.armed and trainer.global_step == self.step:
+            raise RuntimeError(f"interrupted after step {self.step}")

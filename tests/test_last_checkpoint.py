@@ -6,12 +6,11 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import lightning as L
 import pytest
 import torch
 from omegaconf import open_dict
 
-from conftest import FAST_RIGID, compose
+from conftest import FAST_RIGID, StopAtStep, compose
 
 # 4 pairs at batch 2: 2 steps per epoch, 40 steps, a validation every 4 steps (mid-epoch and at epoch ends).
 # The best checkpoint is chosen by `step` (mode min): the first validation stays the best, so the best
@@ -23,20 +22,6 @@ RUN = [*FAST_RIGID, "encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]",
 
 def _step(path: Path) -> int:
     return torch.load(path, map_location="cpu", weights_only=True)["global_step"]
-
-
-class StopAfterStep(L.Callback):
-    """Raise after optimizer step ``step``, as a job killed between two validations, while ``armed`` (the
-    resumed run carries the same callback, so that its result-changing config is the interrupted run's)."""
-
-    armed = True
-
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, *args) -> None:
-        if StopAfterStep.armed and trainer.global_step == self.step:
-            raise RuntimeError(f"interrupted after step {self.step}")
 
 
 @pytest.fixture(scope="module")
@@ -62,14 +47,14 @@ def test_resume_continues_from_the_last_validation(reference, tmp_path, caplog, 
     def config():
         cfg = compose(RUN, tmp_path)
         with open_dict(cfg):
-            cfg.callbacks.stop = {"_target_": f"{__name__}.StopAfterStep", "step": 10}
+            cfg.callbacks.stop = {"_target_": "conftest.StopAtStep", "step": 10}
         return cfg
 
     with pytest.raises(RuntimeError, match="interrupted after step 10"):
         train(config())
     last = tmp_path / "run" / "checkpoints" / "last.ckpt"
     assert _step(last) == 8  # the validation before the stop, not the best (step 4)
-    monkeypatch.setattr(StopAfterStep, "armed", False)
+    monkeypatch.setattr(StopAtStep, "armed", False)
     with caplog.at_level(logging.INFO, logger="geo_transfer"):
         resumed = train(config())
     assert f"resuming from {last}" in caplog.text

@@ -10,7 +10,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import lightning as L
 import pytest
 import torch
 from hydra import compose as hydra_compose
@@ -31,7 +30,7 @@ from geo_transfer.sweeps import (
     run_name,
 )
 
-from conftest import CONF_DIR, FAST_RIGID, ROOT, compose
+from conftest import CONF_DIR, FAST_RIGID, ROOT, StopAtStep, compose
 
 PAPER_BACKBONES = ["resnet152", "efficientnetv2_m", "clip_rn101", "clip_rn50x4", "clip_vitb32", "clip_vitb16", "dino_vitb16"]
 
@@ -411,20 +410,6 @@ def test_shard_sampler_counts_every_test_item_once():
 # --- slow: exact resume, launchers ------------------------------------------------------------
 
 
-class StopAtStep(L.Callback):
-    """Raise after optimizer step ``step`` (after the checkpoint of an earlier validation) while ``armed``
-    (the resumed run carries the same callback, so that its config is the interrupted run's)."""
-
-    armed = True
-
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, *args) -> None:
-        if StopAtStep.armed and trainer.global_step == self.step:
-            raise RuntimeError(f"interrupted after step {self.step}")
-
-
 TINY = ["encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]", "panel_pairs=0"]
 # 8 pairs at batch 4: 2 steps per epoch; validation (and last.ckpt) at steps 3 (mid-epoch) and 6 (epoch end).
 RESUMABLE = [*FAST_RIGID, *TINY, "data.n=8", "trainer.max_steps=8", "trainer.val_check_interval=3",
@@ -442,7 +427,7 @@ def test_interrupted_run_resumes_to_the_same_metrics(tmp_path, caplog, monkeypat
     def with_stop():
         cfg = compose(overrides, tmp_path / "int")
         with open_dict(cfg):
-            cfg.callbacks.stop = {"_target_": f"{__name__}.StopAtStep", "step": stop}
+            cfg.callbacks.stop = {"_target_": "conftest.StopAtStep", "step": stop}
         return cfg
 
     with pytest.raises(RuntimeError, match="interrupted"):
