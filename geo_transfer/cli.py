@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, open_dict
@@ -32,6 +33,7 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
     try:
         metrics = fn(cfg)
     except USER_ERRORS as e:
+        _restore_finished_record()
         if multirun:
             log.error("job %s failed: %s", hc.job.num, e)
             return None
@@ -43,6 +45,7 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
             log.exception("job %s failed", hc.job.num)
             return None
         raise
+    _restore_finished_record()
     from geo_transfer.sweeps import is_global_zero
 
     if not multirun and is_global_zero():
@@ -86,6 +89,7 @@ class CheckRunDirectory(Callback):
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         self._check(config.hydra.run.dir, "hydra.run.dir")
+        _keep_finished_record(Path(config.hydra.run.dir), config.hydra.output_subdir)
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         self._check(config.hydra.sweep.dir, "hydra.sweep.dir")
@@ -100,3 +104,40 @@ class CheckRunDirectory(Callback):
         except DataError as e:
             print(f"error: {e}", file=sys.stderr)
             sys.exit(2)
+
+
+#: ``.hydra/`` of a finished run whose directory this run re-uses: ``(metrics.json path, its bytes, {file: bytes})``.
+_finished_record: tuple[Path, bytes, dict[Path, bytes]] | None = None
+
+
+def _keep_finished_record(run_dir: Path, output_subdir: str | None) -> None:
+    """Remember the ``.hydra/`` files of a finished run in ``run_dir`` before Hydra rewrites them.
+
+    Hydra writes this run's config into ``<run dir>/.hydra/`` before any of our code runs. When the directory
+    already holds a ``metrics.json`` and this run does not replace it (it is refused for another config, or
+    skipped as done), :func:`_restore_finished_record` puts the finished run's files back, so the directory
+    never contradicts its own result. Called from :meth:`CheckRunDirectory.on_run_start` (single runs).
+    """
+    global _finished_record
+    _finished_record = None
+    metrics = run_dir / "metrics.json"
+    if output_subdir is None or not metrics.is_file():
+        return
+    hydra_dir = run_dir / output_subdir
+    files = {p: p.read_bytes() for p in hydra_dir.glob("*.yaml")} if hydra_dir.is_dir() else {}
+    _finished_record = (metrics, metrics.read_bytes(), files)
+
+
+def _restore_finished_record() -> None:
+    """Put back the ``.hydra/`` files kept by :func:`_keep_finished_record` if ``metrics.json`` is unchanged."""
+    global _finished_record
+    if _finished_record is None:
+        return
+    metrics, before, files = _finished_record
+    _finished_record = None
+    try:
+        if metrics.is_file() and metrics.read_bytes() == before:
+            for path, data in files.items():
+                path.write_bytes(data)
+    except OSError as e:
+        log.warning("could not restore %s: %s", metrics.parent, e)

@@ -189,12 +189,18 @@ def test_resume_with_changed_config_is_refused(trained, tmp_path, monkeypatch, c
 def test_finished_run_reused_with_another_config_is_refused(trained, tmp_path, monkeypatch, capsys):
     run = _copy_run(trained, tmp_path)
     before = (run / "metrics.json").read_text()
+    (run / ".hydra").mkdir(exist_ok=True)  # the finished run's record, as Hydra wrote it
+    for name in ("config.yaml", "hydra.yaml", "overrides.yaml"):
+        (run / ".hydra" / name).write_text(f"# the finished run's {name}\n")
+    hydra_before = {p.name: p.read_text() for p in (run / ".hydra").glob("*.yaml")}
     code, err = _main("train.py", [*TINY_RUN, "data.n=4"], run, monkeypatch, capsys)
     lines = [line for line in err.splitlines() if line.startswith("error:")]
     assert code == 2 and len(lines) == 1 and "Traceback" not in err, err[-3000:]
     assert f"{run} already holds the result of another config (data.n: 8 -> 4)" in lines[0]
     assert "force=true" in lines[0]
     assert (run / "metrics.json").read_text() == before and not (run / "failed.json").exists()
+    # .hydra/ still describes the run that wrote metrics.json, not the refused command
+    assert {p.name: p.read_text() for p in (run / ".hydra").glob("*.yaml")} == hydra_before
     code, err = _main("train.py", TINY_RUN, run, monkeypatch, capsys)  # the same config: skipped
     assert code == 0 and "skipped" in (run / "train.log").read_text(), err[-3000:]
     assert (run / "metrics.json").read_text() == before
