@@ -40,6 +40,7 @@ encoder:
   pool_kernel: 2
 data:
   outside: black           # uncovered pixels stay black
+  augment_on: worker       # the path the demo's table was measured with
   jitter:
     brightness: 0.2
     contrast: 0.2

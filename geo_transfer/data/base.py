@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, default_collate
 
+DEVICE_AUGMENT_KEY = "device_augment"  # see geo_transfer.data.device_augment
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -193,7 +194,8 @@ def collate_pairs(items: list[dict[str, Any]]) -> dict[str, Any]:
     """
     meta = [it.get("meta", {}) for it in items]
     ragged = {k for k in ("pts1", "pts2") if k in items[0]}
-    dense = [{k: v for k, v in it.items() if k not in ragged and k != "meta"} for it in items]
+    passed = {"meta", DEVICE_AUGMENT_KEY}  # not collated: per-item records, and the renderer of the batch
+    dense = [{k: v for k, v in it.items() if k not in ragged and k not in passed} for it in items]
     batch = default_collate(dense)
     if ragged:
         n_max = max(1, max(len(it["pts1"]) for it in items))
@@ -207,6 +209,8 @@ def collate_pairs(items: list[dict[str, Any]]) -> dict[str, Any]:
             batch[k] = out
         batch["pts_mask"] = mask
     batch["meta"] = meta
+    if DEVICE_AUGMENT_KEY in items[0]:  # rendered on the training device (data.augment_on=device)
+        batch[DEVICE_AUGMENT_KEY] = items[0][DEVICE_AUGMENT_KEY]
     return batch
 
 

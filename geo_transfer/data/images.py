@@ -62,17 +62,30 @@ class Jitter:
             raise ValueError(f"data.jitter: unknown keys {unknown}; expected some of {sorted(known)}")
         return cls(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in dict(cfg).items()})
 
+    def draw(self, rng: np.random.Generator) -> tuple[float, float, float]:
+        """The random parameters of one image, drawn from ``rng``: ``(contrast, brightness, blur sigma)``.
+
+        Factors are 1 and sigma 0 (no blur) where the augmentation is off; the draws are in the order
+        :meth:`__call__` makes them, so both paths (worker and device) see the same parameters.
+        """
+        c = rng.uniform(1 - self.contrast, 1 + self.contrast) if self.contrast > 0 else 1.0
+        b = rng.uniform(1 - self.brightness, 1 + self.brightness) if self.brightness > 0 else 1.0
+        sigma = 0.0
+        if self.blur_prob > 0 and rng.random() < self.blur_prob:
+            sigma = rng.uniform(*self.blur_sigma)
+        return c, b, sigma  # numpy scalars, as the worker path has always multiplied by them
+
     def __call__(self, img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """``(H, W, 3)`` uint8 -> jittered ``(H, W, 3)`` uint8, drawn from ``rng``."""
+        c, b, sigma = self.draw(rng)
         x = img.astype(np.float32)
         if self.contrast > 0:
-            c = rng.uniform(1 - self.contrast, 1 + self.contrast)
             x = (x - x.mean()) * c + x.mean()
         if self.brightness > 0:
-            x = x * rng.uniform(1 - self.brightness, 1 + self.brightness)
-        if self.blur_prob > 0 and rng.random() < self.blur_prob:
+            x = x * b
+        if sigma > 0:
             k = (0, 0) if self.blur_kernel is None else (self.blur_kernel, self.blur_kernel)
-            x = cv2.GaussianBlur(x, k, sigmaX=float(rng.uniform(*self.blur_sigma)))
+            x = cv2.GaussianBlur(x, k, sigmaX=float(sigma))
         return np.clip(x, 0, 255).astype(np.uint8)
 
 

@@ -14,6 +14,7 @@ import torch
 from torch.utils.data import Dataset
 
 from geo_transfer.data.base import PairDataModule, crop_origin, eval_crop_rng, item_rng
+from geo_transfer.data.device_augment import BATCH_KEY, RigidDeviceAugment, check_augment_on, source_tensor
 from geo_transfer.data.images import Jitter, build_image_array, to_tensor
 from geo_transfer.data.subsets import few_shot_subset, random_parts
 from geo_transfer.geometry.rigid import image_center, normalize_rigid, rigid_matrix
@@ -38,6 +39,10 @@ class RigidPairDataset(Dataset):
         outside: what the transformed crop shows where the transform brings in pixels from outside the
             original crop: ``source`` (the rest of the ``S`` x ``S`` source image, black only beyond it)
             or ``black`` (the original crop alone is warped, so every uncovered pixel is black).
+        augment_on: ``worker`` renders each training pair here; ``device`` returns the uint8 source and
+            the item's random parameters, rendered batched on the training device by
+            :class:`geo_transfer.data.device_augment.RigidDeviceAugment` (evaluation items are always
+            rendered here: they carry no jitter and are made once per pass).
 
     Items: ``img1``, ``img2`` ``(3, crop, crop)`` float; ``target`` ``(3,)`` = (angle, tx, ty)
     normalized to [-1, 1]; ``angle_deg`` ``()``; ``shift_px`` ``(2,)``; ``meta``.
@@ -59,7 +64,9 @@ class RigidPairDataset(Dataset):
         eval_seed: int = 1234,
         names: list[str] | None = None,
         outside: str = "source",
+        augment_on: str = "worker",
     ) -> None:
+        self.augment_on = check_augment_on(augment_on)
         if outside not in OUTSIDE:
             raise ValueError(f"data.outside={outside!r} is unknown; choose one of {', '.join(OUTSIDE)}")
         self.outside = outside
@@ -69,6 +76,8 @@ class RigidPairDataset(Dataset):
         self.crop_size, self.max_angle_deg, self.max_shift_px = crop_size, max_angle_deg, max_shift_px
         self.jitter, self.mean, self.std, self.eval_seed = jitter, mean, std, eval_seed
         self.names = names
+        self.device_augment = RigidDeviceAugment(crop_size, outside, tuple(mean), tuple(std),
+                                                 jitter.blur_kernel if jitter else None, jitter is not None)
 
     def __len__(self) -> int:
         return len(self.indices) * self.pairs_per_image
@@ -80,6 +89,23 @@ class RigidPairDataset(Dataset):
         x0, y0 = crop_origin(src.shape[0], self.crop_size, rng if self.train else eval_crop_rng(self.crop_seed, i))
         angle = torch.tensor(rng.uniform(-self.max_angle_deg, self.max_angle_deg), dtype=torch.float64)
         shift = torch.tensor(rng.uniform(-self.max_shift_px, self.max_shift_px, size=2), dtype=torch.float64)
+
+        target = normalize_rigid(angle, shift, self.max_angle_deg, self.max_shift_px).float()
+        name = self.names[src_index] if self.names else str(src_index)
+        meta = {"source": name, "crop_xy": (x0, y0), "index": i}
+        if self.train and self.augment_on == "device":
+            # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
+            params = [self.jitter.draw(rng) for _ in range(2)] if self.jitter is not None else [(1.0, 1.0, 0.0)] * 2
+            return {
+                "src": source_tensor(src),
+                "crop_xy": torch.tensor([x0, y0]),
+                "jitter": torch.tensor(np.array(params, dtype=np.float64), dtype=torch.float32),
+                "target": target,
+                "angle_deg": angle.float(),
+                "shift_px": shift.float(),
+                "meta": meta,
+                BATCH_KEY: self.device_augment,
+            }
 
         c = self.crop_size
         img1 = src[y0 : y0 + c, x0 : x0 + c]
@@ -94,15 +120,13 @@ class RigidPairDataset(Dataset):
         if self.train and self.jitter is not None:
             img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
 
-        target = normalize_rigid(angle, shift, self.max_angle_deg, self.max_shift_px).float()
-        name = self.names[src_index] if self.names else str(src_index)
         return {
             "img1": to_tensor(img1, self.mean, self.std),
             "img2": to_tensor(img2, self.mean, self.std),
             "target": target,
             "angle_deg": angle.float(),
             "shift_px": shift.float(),
-            "meta": {"source": name, "crop_xy": (x0, y0), "index": i},
+            "meta": meta,
         }
 
 
@@ -113,7 +137,7 @@ class RigidDataModule(PairDataModule):
         max_angle_deg, max_shift_px: transform ranges (paper: 30 degrees, 32 pixels).
         jitter: keyword arguments of :class:`Jitter`, or ``None`` for no augmentation.
         val_pairs_per_image, test_pairs_per_image: seeded evaluation transforms per source image.
-        outside: see :class:`RigidPairDataset`.
+        outside, augment_on: see :class:`RigidPairDataset`.
     """
 
     def __init__(
@@ -125,10 +149,12 @@ class RigidDataModule(PairDataModule):
         val_pairs_per_image: int = 1,
         test_pairs_per_image: int = 1,
         outside: str = "source",
+        augment_on: str = "worker",
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
         self.outside = outside
+        self.augment_on = check_augment_on(augment_on)
         self.max_angle_deg, self.max_shift_px = max_angle_deg, max_shift_px
         self.jitter = Jitter.from_config(jitter)
         self.val_pairs_per_image, self.test_pairs_per_image = val_pairs_per_image, test_pairs_per_image
@@ -163,6 +189,7 @@ class RigidDataModule(PairDataModule):
                     eval_seed=self.eval_seed + (0 if stage == "val" else 1),
                     names=[str(n) for n in names],
                     outside=self.outside,
+                    augment_on=self.augment_on,
                 )
             )
         return tuple(sets)

@@ -1,0 +1,175 @@
+"""Batched augmentation of rigid training pairs on the training device (``data.augment_on=device``).
+
+With ``augment_on=worker`` (the per-item path) a loader worker crops, warps, jitters and normalizes
+every pair. With ``augment_on=device`` the worker only reads the decoded ``uint8`` source image from
+the memory-mapped cache and draws the item's random parameters from the item's generator, in the
+same order as the per-item path (so training stays a pure function of (seed, epoch, item), and
+resume stays bit-identical); :class:`RigidDeviceAugment` then renders the whole batch in a few
+tensor operations on the device where the batch lands (``GeoTransferModule.on_after_batch_transfer``):
+crop by indexing, the rigid warp by ``affine_grid``/``grid_sample`` (bilinear, zeros outside, as
+``cv2.warpAffine``), contrast and brightness as per-image factors, and the Gaussian blur as one
+grouped separable convolution with per-image kernels (reflect-101 border, as ``cv2.GaussianBlur``).
+
+Results match the per-item path up to interpolation rounding (OpenCV's fixed-point bilinear weights
+and its intermediate ``uint8`` rounding): the test compares the two at the same parameters.
+The targets (angle, shift) are drawn in the worker and are identical on both paths.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from geo_transfer.data.base import DEVICE_AUGMENT_KEY as BATCH_KEY  # the batch entry carrying the renderer
+from geo_transfer.geometry.rigid import image_center, rigid_matrix
+
+AUGMENT_ON = ("worker", "device")
+
+
+def check_augment_on(value: str) -> str:
+    if value not in AUGMENT_ON:
+        raise ValueError(f"data.augment_on={value!r} is unknown; choose one of {', '.join(AUGMENT_ON)}")
+    return value
+
+
+def gaussian_kernels(sigma: Tensor, size: int | None) -> Tensor:
+    """``(N,)`` sigmas (pixels; 0 = no blur) -> ``(N, K)`` normalized 1-D Gaussian kernels.
+
+    ``size`` is the odd kernel side; ``None`` sizes each kernel from its sigma as OpenCV does for
+    float images (``round(8 sigma + 1) | 1``) and zero-pads all to the largest, which leaves each
+    kernel's result unchanged. A sigma of 0 gives the identity kernel.
+    """
+    s = sigma.to(torch.float64)
+    if size is None:
+        sizes = (torch.round(s * 8 + 1).to(torch.int64) | 1).clamp(min=1)
+        k = int(sizes.max().item()) if len(s) else 1
+    else:
+        sizes = torch.full_like(s, size, dtype=torch.int64)
+        k = size
+    x = torch.arange(k, dtype=torch.float64, device=s.device) - k // 2
+    w = torch.exp(-(x[None] ** 2) / (2 * s.clamp(min=1e-12)[:, None] ** 2))
+    w = torch.where(x[None].abs() <= (sizes[:, None] // 2), w, torch.zeros_like(w))
+    w = w / w.sum(1, keepdim=True)
+    identity = (x == 0).to(torch.float64).expand_as(w)
+    return torch.where((s > 0)[:, None], w, identity)
+
+
+def blur(x: Tensor, sigma: Tensor, size: int | None) -> Tensor:
+    """Per-image separable Gaussian blur: ``(N, C, H, W)`` float, ``(N,)`` sigmas -> ``(N, C, H, W)``."""
+    n, c, h, w = x.shape
+    kern = gaussian_kernels(sigma, size).to(x.dtype)  # (N, K)
+    k = kern.shape[1]
+    if k == 1:
+        return x
+    weight = kern.repeat_interleave(c, 0)  # one kernel per (image, channel) group
+    y = F.pad(x.reshape(1, n * c, h, w), (k // 2, k // 2, k // 2, k // 2), mode="reflect")
+    y = F.conv2d(y, weight.view(n * c, 1, 1, k), groups=n * c)
+    y = F.conv2d(y, weight.view(n * c, 1, k, 1), groups=n * c)
+    return y.view(n, c, h, w)
+
+
+def jitter(x: Tensor, params: Tensor, blur_kernel: int | None) -> Tensor:
+    """Contrast, brightness and blur of ``(N, 3, H, W)`` float images in [0, 255].
+
+    ``params`` ``(N, 3)``: (contrast factor, brightness factor, blur sigma; 0 = none), as drawn by
+    :meth:`geo_transfer.data.images.Jitter.draw`. Returns the images clipped to [0, 255] and truncated
+    to integer levels, as the per-item path's ``uint8`` conversion does.
+    """
+    c, b, sigma = params[:, 0].view(-1, 1, 1, 1), params[:, 1].view(-1, 1, 1, 1), params[:, 2]
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = ((x - mean) * c.to(x.dtype) + mean) * b.to(x.dtype)
+    if bool((sigma > 0).any()):
+        x = blur(x, sigma, blur_kernel)
+    return x.clamp(0, 255).floor()
+
+
+def warp(img: Tensor, matrices: Tensor, out: int) -> Tensor:
+    """``cv2.warpAffine`` of a batch: ``(N, C, H, W)`` float, ``(N, 3, 3)`` pixel maps source -> output.
+
+    Bilinear, zeros outside the source; pixel centres at integer coordinates (OpenCV's convention).
+    Returns ``(N, C, out, out)``.
+    """
+    n, _, h, w = img.shape
+    inv = torch.linalg.inv(matrices.to(torch.float64))
+    ys, xs = torch.meshgrid(torch.arange(out, device=img.device, dtype=torch.float64),
+                            torch.arange(out, device=img.device, dtype=torch.float64), indexing="ij")
+    pts = torch.stack([xs, ys, torch.ones_like(xs)], -1).view(1, -1, 3)  # (1, out*out, 3)
+    src = pts @ inv.transpose(1, 2)  # (N, out*out, 3) source pixel coordinates
+    gx = (2 * src[..., 0] + 1) / w - 1  # align_corners=False: pixel i covers [i - 0.5, i + 0.5]
+    gy = (2 * src[..., 1] + 1) / h - 1
+    grid = torch.stack([gx, gy], -1).view(n, out, out, 2).to(img.dtype)
+    return F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+@dataclass(frozen=True)
+class RigidDeviceAugment:
+    """Render a batch of rigid training pairs from sources and per-item parameters, on the batch's device.
+
+    Args:
+        crop_size: network input side (224).
+        outside: ``source`` or ``black``, as :class:`geo_transfer.data.rigid_pairs.RigidPairDataset`.
+        mean, std: backbone normalization.
+        blur_kernel: odd blur kernel side, or ``None`` (sized from sigma); see :class:`Jitter`.
+        jitter: whether the items carry jitter parameters to apply.
+
+    Input batch (collated worker items): ``src`` ``(B, S, S, 3)`` uint8; ``crop_xy`` ``(B, 2)`` int
+    (top-left of the crop, pixels); ``angle_deg`` ``(B,)``; ``shift_px`` ``(B, 2)``; ``jitter``
+    ``(B, 2, 3)`` (per image of the pair: contrast, brightness, sigma). Output: the same batch with
+    ``img1``, ``img2`` ``(B, 3, crop, crop)`` float32 normalized, and without ``src``/``crop_xy``/``jitter``.
+    """
+
+    crop_size: int
+    outside: str
+    mean: Sequence[float]
+    std: Sequence[float]
+    blur_kernel: int | None
+    jitter: bool
+
+    def render(self, src: Tensor, crop_xy: Tensor, angle_deg: Tensor, shift_px: Tensor,
+               jitter_params: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Unnormalized ``(img1, img2)``, each ``(B, 3, crop, crop)`` float32 in [0, 255]."""
+        c, dev = self.crop_size, src.device
+        b = src.shape[0]
+        rows = crop_xy[:, 1, None].long() + torch.arange(c, device=dev)  # (B, c)
+        cols = crop_xy[:, 0, None].long() + torch.arange(c, device=dev)
+        bi = torch.arange(b, device=dev)[:, None, None]
+        img1 = src[bi, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2).float()  # (B, 3, c, c)
+        M = rigid_matrix(angle_deg.double(), shift_px.double(), image_center(c))  # (B, 3, 3)
+        if self.outside == "source":
+            to_crop = torch.eye(3, dtype=torch.float64, device=dev).repeat(b, 1, 1)
+            to_crop[:, 0, 2], to_crop[:, 1, 2] = -crop_xy[:, 0].double(), -crop_xy[:, 1].double()
+            img2 = warp(src.permute(0, 3, 1, 2).float(), M @ to_crop, c)
+        else:
+            img2 = warp(img1, M, c)
+        img2 = img2.round()  # the per-item path's warp writes uint8
+        if self.jitter and jitter_params is not None:
+            pair = jitter(torch.cat([img1, img2]), torch.cat([jitter_params[:, 0], jitter_params[:, 1]]),
+                          self.blur_kernel)
+            img1, img2 = pair[:b], pair[b:]
+        return img1, img2
+
+    def __call__(self, batch: dict) -> dict:
+        src = batch.pop("src")
+        img1, img2 = self.render(src, batch.pop("crop_xy"), batch["angle_deg"], batch["shift_px"],
+                                 batch.pop("jitter", None))
+        m = torch.tensor(self.mean, dtype=torch.float32, device=src.device).view(1, 3, 1, 1) * 255
+        s = torch.tensor(self.std, dtype=torch.float32, device=src.device).view(1, 3, 1, 1) * 255
+        batch["img1"], batch["img2"] = (img1 - m) / s, (img2 - m) / s
+        return batch
+
+
+def apply_device_augment(batch):
+    """Render the batch if its items were left to the device (a no-op for any other batch)."""
+    if isinstance(batch, dict) and BATCH_KEY in batch:
+        return batch.pop(BATCH_KEY)(batch)
+    return batch
+
+
+def source_tensor(src: np.ndarray) -> Tensor:
+    """``(S, S, 3)`` uint8 (possibly a read-only memory map) -> a ``uint8`` tensor the loader can collate."""
+    return torch.from_numpy(np.array(src, dtype=np.uint8, copy=True))
