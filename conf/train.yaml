@@ -26,6 +26,11 @@ optim:
   backbone_lr: null        # null = lr
   weight_decay: 0.0
   scheduler: null          # null (constant, paper) | cosine (decay to 0 over the run)
+  fused: null              # null: fused Adam kernel on a GPU, PyTorch's default elsewhere | true | false
+
+model:                     # how the network runs (not what it is: checkpoints do not depend on these)
+  compile: false           # torch.compile the backbone; off: not yet measured on a GPU (benchmarks/throughput.py --compile), and each run pays the compile time again
+  channels_last: null      # CNN backbones in channels-last memory format; null = on a GPU only
 
 test:
   ckpt: best               # best | last: which checkpoint is tested

@@ -60,6 +60,8 @@ def build_module(cfg: DictConfig, pretrained: bool | None = None) -> GeoTransfer
         optim=OmegaConf.to_container(cfg.optim, resolve=True),
         finetune=cfg.get("finetune", "full"),
         panel_pairs=cfg.get("panel_pairs", 4),
+        compile=bool(cfg.get("model", {}).get("compile", False)),
+        channels_last=cfg.get("model", {}).get("channels_last"),
     )
 
 

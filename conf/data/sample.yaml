@@ -27,7 +27,7 @@ jitter:                    # the paper names brightness, contrast and Gaussian b
 scene: {}               # task=fmatrix: overrides of the planar-scene defaults (geo_transfer/data/planar_scenes.py), e.g. +data.scene.train_scenes=100
 batch_size: 32
 num_workers: 2
-pin_memory: false
+pin_memory: null        # null: pinned when a GPU is present
 image_size: 256
 crop_size: 224
 mean: ${backbone.mean}

@@ -223,7 +223,7 @@ class PairDataModule(L.LightningDataModule):
         n_splits: number of disjoint parts the training pool is divided into.
         subset_seed: seed of the subset permutation (kept separate from the training seed).
         eval_seed: seed of the deterministic val/test pairs.
-        batch_size, num_workers, pin_memory: loader settings.
+        batch_size, num_workers, pin_memory: loader settings (``pin_memory=None``: pinned when CUDA is available).
         image_size: side every image is resized to before cropping (paper: 256).
         crop_size: network input side (paper: 224).
         mean, std: the backbone's input normalization.
@@ -242,7 +242,7 @@ class PairDataModule(L.LightningDataModule):
         eval_seed: int = 1234,
         batch_size: int = 32,
         num_workers: int = 2,
-        pin_memory: bool = False,
+        pin_memory: bool | None = None,
         image_size: int = 256,
         crop_size: int = 224,
         mean: Sequence[float] = IMAGENET_MEAN,
@@ -284,7 +284,7 @@ class PairDataModule(L.LightningDataModule):
             sampler=sampler,
             drop_last=train and len(ds) > self.batch_size,
             num_workers=self.num_workers,
-            pin_memory=self.pin_memory,
+            pin_memory=torch.cuda.is_available() if self.pin_memory is None else self.pin_memory,
             persistent_workers=self.num_workers > 0,
             collate_fn=collate_pairs,
         )

@@ -36,6 +36,9 @@ class GeoTransferModule(L.LightningModule):
         finetune: what trains: ``full`` (all that the backbone config leaves unfrozen), ``head_conv``
             (the encoder's convolutions and the head), ``head`` (the head only).
         panel_pairs: val pairs drawn in the TensorBoard image panel (0 disables it).
+        compile: ``torch.compile`` the backbone in place (parameter names, so checkpoints, unchanged).
+        channels_last: run a CNN backbone in channels-last memory format; ``None`` = on CUDA only (where
+            cuDNN's bf16 convolutions want it); ViTs are never converted.
     """
 
     def __init__(
@@ -46,6 +49,8 @@ class GeoTransferModule(L.LightningModule):
         optim: dict,
         finetune: str = "full",
         panel_pairs: int = 4,
+        compile: bool = False,
+        channels_last: bool | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -68,6 +73,8 @@ class GeoTransferModule(L.LightningModule):
             if finetune == "head" and self.encoder.conv is not None:
                 self.encoder.conv.requires_grad_(False)
         self.finetune = finetune
+        self.compile_backbone, self.channels_last_cfg = bool(compile), channels_last
+        self._channels_last = False
         self.train()  # Lightning keeps each submodule's mode as it finds it: put the fixed parts in eval now
 
     @property
@@ -83,7 +90,21 @@ class GeoTransferModule(L.LightningModule):
                 self.encoder.conv.eval()
         return self
 
+    def on_fit_start(self) -> None:
+        self.prepare_for_device()
+
+    def prepare_for_device(self) -> None:
+        """Apply ``channels_last`` and ``compile`` for the device the module is on (idempotent)."""
+        want = self.device.type == "cuda" if self.channels_last_cfg is None else bool(self.channels_last_cfg)
+        if want and self.backbone.family == "cnn" and not self._channels_last:
+            self.backbone.to(memory_format=torch.channels_last)
+            self._channels_last = True
+        if self.compile_backbone and not getattr(self.backbone, "_compiled_call_impl", None):
+            self.backbone.compile()
+
     def forward(self, img1: Tensor, img2: Tensor) -> Tensor:
+        if self._channels_last:
+            img1, img2 = (x.contiguous(memory_format=torch.channels_last) for x in (img1, img2))
         return self.head(self.encoder(img1, img2))
 
     def param_counts(self) -> dict[str, int]:
@@ -149,7 +170,12 @@ class GeoTransferModule(L.LightningModule):
         groups = [{"params": rest, "lr": lr}]
         if bb:
             groups.append({"params": bb, "lr": float(backbone_lr) if backbone_lr is not None else lr})
-        opt = torch.optim.Adam(groups, lr=lr, weight_decay=wd)
+        # optim.fused: null = the fused CUDA kernel when the parameters are on a GPU (same update up to rounding),
+        # else PyTorch's default (foreach on CPU).
+        fused = self.optim_cfg.get("fused")
+        if fused is None:
+            fused = self.device.type == "cuda"
+        opt = torch.optim.Adam(groups, lr=lr, weight_decay=wd, **({"fused": True} if fused else {}))
         schedule = self.optim_cfg.get("scheduler")
         if schedule is None:
             return opt
