@@ -1,6 +1,9 @@
 """Throughput benchmark: where does the time of a training step go?
 
 Prints, from one run on this machine:
+  (0) per-worker loader pairs/s of the rigid task, batched augmentation on the device (``data.augment_on=device``:
+      the worker only reads the uint8 source and draws the item's parameters) beside the per-item path
+      (``augment_on=worker``: crop, warp and jitter in the worker), and the device's batched render rate;
   (a) data-loader pairs/s against training-step pairs/s, per backbone (random init);
   (b) Lightning's training step against a bare PyTorch loop over the same model and batches;
   (c) for the F task: correspondence-cache build time, loader pairs/s with the cache against
@@ -8,12 +11,23 @@ Prints, from one run on this machine:
 
     python benchmarks/throughput.py [--backbones tiny_resnet dino_vitb16] [--batch-size 8] [--steps 5]
 
+With ``--gpu-table`` it measures instead, on ``--device cuda|cpu``, for each of the seven paper backbones (random
+init) at ``--table-batch-sizes`` (8 and 32): training-step pairs/s (bf16 autocast, channels-last CNNs and fused
+Adam on CUDA; fp32 on CPU), loader pairs/s with ``--workers`` workers on the device path, the backbone's forward
+FLOPs per pair and the whole training step's FLOPs per pair (``torch.utils.flop_counter``), the chip's matmul rate
+measured in the same run (bf16 on CUDA, fp32 on CPU), and the ratio of the achieved step rate to the FLOP-bound
+rate; it writes the table as JSON (``--json``), which ``python -m geo_transfer.sweeps plan ... --throughput`` reads:
+
+    python benchmarks/throughput.py --gpu-table --device cuda --json throughput.json
+    python benchmarks/throughput.py --gpu-table --device cpu --steps 1 --table-batch-sizes 2  # end-to-end check
+
 Every ratio is measured within this one run, so machine load affects both sides alike.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -27,7 +41,9 @@ sys.path.insert(0, str(ROOT))
 import lightning as L  # noqa: E402
 import torch  # noqa: E402
 
+from geo_transfer.data.device_augment import apply_device_augment  # noqa: E402
 from geo_transfer.data.sample_datamodule import SampleDataModule  # noqa: E402
+from geo_transfer.models.backbones import PAPER_BACKBONES  # noqa: E402
 from geo_transfer.models.module import GeoTransferModule  # noqa: E402
 
 PHOTOS = dict(
@@ -53,9 +69,19 @@ def batches(dm, n: int) -> list[dict]:
 
 
 def loader_pairs_per_s(dm, n_batches: int) -> float:
-    batches(dm, 1)  # worker start-up is not throughput
-    t = time.perf_counter()
-    n = sum(len(b["img1"]) for b in batches(dm, n_batches))
+    """Pairs/s of ``n_batches`` from one training loader, timed after its first batch (worker start-up is not
+    throughput); epochs follow each other on the same persistent workers."""
+    loader = dm.train_dataloader()
+    it = iter(loader)
+    next(it)
+    t, n, k = time.perf_counter(), 0, 0
+    while k < n_batches:
+        for b in it:
+            n, k = n + len(b["target"]), k + 1
+            if k == n_batches:
+                break
+        else:
+            it = iter(loader)
     return n / (time.perf_counter() - t)
 
 
@@ -177,6 +203,131 @@ def bench_correspondences(kitti_root: Path, n_items: int) -> None:
     torch.set_num_threads(os.cpu_count() or 1)
 
 
+def bench_loader_paths(batch_size: int, n_batches: int, device: torch.device) -> float:
+    """(0): one worker's pairs/s on each augmentation path, side by side; returns the ratio batched / per-item."""
+    rates = {}
+    for path in ("worker", "device"):
+        rates[path] = loader_pairs_per_s(sample_datamodule("rigid", batch_size, 1, augment_on=path), n_batches)
+    dm = sample_datamodule("rigid", batch_size, 0, augment_on="device")
+    raw = [move(b, device) for b in batches(dm, max(2, n_batches // 2))]
+    render = render_pairs_per_s(raw, device)
+    ratio = rates["device"] / rates["worker"]
+    print(f"rigid loader, 1 worker, batch {batch_size}: per-item (augment_on=worker) {rates['worker']:8.1f} pairs/s, "
+          f"batched (augment_on=device) {rates['device']:8.1f} pairs/s = {ratio:5.1f}x; batched render on "
+          f"{device.type}: {render:8.1f} pairs/s")
+    return ratio
+
+
+def move(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def render_pairs_per_s(raw: list[dict], device: torch.device) -> float:
+    """Pairs/s of the batched augmentation on ``device`` over already transferred raw batches."""
+    apply_device_augment(dict(raw[0]))  # warm-up
+    sync(device)
+    t = time.perf_counter()
+    for b in raw:
+        apply_device_augment(dict(b))
+    sync(device)
+    return sum(len(b["src"]) for b in raw) / (time.perf_counter() - t)
+
+
+def matmul_flops_per_s(device: torch.device, reps: int = 10) -> tuple[float, str]:
+    """The chip's measured dense matmul rate: bf16 on CUDA, fp32 on CPU (FLOP/s, dtype name)."""
+    n, dtype = (8192, torch.bfloat16) if device.type == "cuda" else (1024, torch.float32)
+    a = torch.randn(n, n, device=device, dtype=dtype)
+    b = torch.randn(n, n, device=device, dtype=dtype)
+    for _ in range(2):
+        a @ b
+    sync(device)
+    t = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    sync(device)
+    return 2 * n**3 * reps / (time.perf_counter() - t), str(dtype).removeprefix("torch.")
+
+
+def step_fn(model: GeoTransferModule, opt, device: torch.device):
+    def step(b: dict) -> None:
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
+            loss = model.task.loss(model(b["img1"], b["img2"]), b)["loss"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return step
+
+
+def flops_per_pair(model: GeoTransferModule, b: dict, step) -> tuple[float, float]:
+    """(backbone forward FLOPs per pair, training-step FLOPs per pair), counted by FlopCounterMode."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    n = len(b["img1"])
+    with FlopCounterMode(display=False) as fc:
+        with torch.no_grad():
+            model.backbone(b["img1"])
+    backbone = 2 * fc.get_total_flops() / n  # two images per pair
+    with FlopCounterMode(display=False) as fc:
+        step(b)
+    return backbone, fc.get_total_flops() / n
+
+
+def gpu_table(args) -> dict:
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA device is visible to torch")
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({os.cpu_count()} cores)"
+    rate, dtype = matmul_flops_per_s(device)
+    print(f"{name}: measured {dtype} matmul {rate / 1e12:.2f} TFLOP/s")
+    loaders = {}
+    for bs in args.table_batch_sizes:
+        dm = sample_datamodule("rigid", bs, args.workers, augment_on="device")
+        loaders[bs] = loader_pairs_per_s(dm, max(args.steps, 4))
+    rows = []
+    for backbone in args.backbones or PAPER_BACKBONES:
+        for bs in args.table_batch_sizes:
+            torch.manual_seed(0)
+            model = make_module(backbone, "rigid")
+            model.compile_backbone = args.compile
+            model.to(device)
+            model.prepare_for_device()
+            opt = model.configure_optimizers()
+            model.train()
+            dm = sample_datamodule("rigid", bs, 0, augment_on="device")
+            data = [apply_device_augment(move(b, device)) for b in batches(dm, args.steps + 1)]
+            step = step_fn(model, opt, device)
+            step(data[0])  # warm-up (kernels, allocator; compilation with --compile)
+            sync(device)
+            t = time.perf_counter()
+            for b in data[1:]:
+                step(b)
+            sync(device)
+            step_rate = bs * args.steps / (time.perf_counter() - t)
+            bb_flops, train_flops = flops_per_pair(model, data[0], step)
+            bound = rate / train_flops
+            row = dict(backbone=backbone, batch=bs, step_pairs_per_s=step_rate, loader_pairs_per_s=loaders[bs],
+                       loader_workers=args.workers, backbone_fwd_flops_per_pair=bb_flops,
+                       train_flops_per_pair=train_flops, flop_bound_pairs_per_s=bound, achieved_over_bound=step_rate / bound,
+                       compiled=args.compile)
+            rows.append(row)
+            print(f"{backbone:<18} batch {bs:>3}  step {step_rate:9.1f} pairs/s  loader {loaders[bs]:9.1f} pairs/s "
+                  f"({loaders[bs] / step_rate:6.1f}x)  backbone {bb_flops / 1e9:7.1f} GFLOP/pair  step "
+                  f"{train_flops / 1e9:7.1f} GFLOP/pair  bound {bound:9.1f} pairs/s  achieved {100 * step_rate / bound:5.1f}%")
+            del model, opt, data
+            if device.type == "cuda":
+                torch.cuda.empty_cache()
+    # The pace of a training job: the slower of step and loader, at the grid's batch (the largest measured here).
+    top = max(args.table_batch_sizes)
+    pace = {r["backbone"]: min(r["step_pairs_per_s"], r["loader_pairs_per_s"]) for r in rows if r["batch"] == top}
+    return dict(device=name, torch=torch.__version__, matmul_dtype=dtype, matmul_flops_per_s=rate, steps=args.steps,
+                batch_for_pairs_per_s=top, rows=rows, pairs_per_s=pace)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--backbones", nargs="+", default=["tiny_resnet", "dino_vitb16"])
@@ -184,9 +335,25 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--shared-data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where steps and batched augmentation run")
+    ap.add_argument("--gpu-table", action="store_true", help="the per-backbone table against the chip's FLOP bound")
+    ap.add_argument("--table-batch-sizes", type=int, nargs="+", default=[8, 32])
+    ap.add_argument("--compile", action="store_true", help="--gpu-table: torch.compile the backbone (model.compile)")
+    ap.add_argument("--json", type=Path, default=Path("throughput.json"), help="--gpu-table: where the table goes")
+    ap.add_argument("--loader-batch-size", type=int, default=32, help="(0): batch of the loader comparison")
     args = ap.parse_args()
     torch.set_num_threads(os.cpu_count() or 1)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} cores")
+    if args.gpu_table:
+        if "--backbones" not in sys.argv:
+            args.backbones = None  # the seven paper backbones
+        table = gpu_table(args)
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(table, indent=1) + "\n")
+        print(f"wrote {args.json} (python -m geo_transfer.sweeps plan experiment=<grid> --throughput {args.json})")
+        return
+    print("(0) rigid loader per worker: batched augmentation on the device vs per item in the worker")
+    bench_loader_paths(args.loader_batch_size, 8, torch.device(args.device))
     print("(a, b) rigid task on data=sample, random init")
     sizes = args.batch_size * len(args.backbones) if len(args.batch_size) == 1 else args.batch_size
     for name, bs in zip(args.backbones, sizes, strict=True):
