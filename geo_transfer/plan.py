@@ -5,8 +5,9 @@ replacing an axis, as ``-m`` does) it prints the training pairs, the global batc
 steps the training budget allows (``budget``, :func:`geo_transfer.sweeps.epochs_for`), and the grid's total. In
 ``budget.mode=epochs`` the steps are an upper bound: early stopping may end a job sooner.
 
-``--throughput FILE`` reads a JSON object ``{backbone name: training pairs per second on one GPU}`` (as a
-benchmark would measure it) and adds GPU-hours per job and in total; backbones missing from it show ``-``.
+``--throughput FILE`` reads a JSON object ``{backbone name: training pairs per second on one GPU}``, or the JSON
+that ``benchmarks/throughput.py --gpu-table`` writes (its ``pairs_per_s``), and adds GPU-hours per job and in
+total; backbones missing from it show ``-``.
 Nothing is trained and no data is read, so a job with ``data.n=null`` (the whole split) shows ``?`` steps.
 """
 
@@ -164,7 +165,8 @@ def format_plan(jobs: Sequence[JobPlan], pairs_per_s: Mapping[str, float] | None
 
 
 def read_throughput(path: str | os.PathLike) -> dict[str, float]:
-    """``{backbone: pairs per second}`` from a JSON file; raises ``ValueError`` naming the file if malformed."""
+    """``{backbone: pairs per second}`` from a JSON file (flat, or the benchmark's table with its ``pairs_per_s``);
+    raises ``ValueError`` naming the file if malformed."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"--throughput {path}: file not found")
@@ -172,6 +174,8 @@ def read_throughput(path: str | os.PathLike) -> dict[str, float]:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"--throughput {path}: not valid JSON ({e})") from None
+    if isinstance(data, dict) and isinstance(data.get("pairs_per_s"), dict):  # benchmarks/throughput.py --gpu-table
+        data = data["pairs_per_s"]
     if not isinstance(data, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in data.values()):
         raise ValueError(f"--throughput {path}: expected a JSON object {{backbone: positive pairs per second}}")
     return {str(k): float(v) for k, v in data.items()}

@@ -94,3 +94,28 @@ def test_loader_batches_are_the_same_function_of_seed_epoch_and_item():
             assert np.abs(_levels(bd["img2"]) - _levels(bw["img2"])).mean() < 0.25
     with pytest.raises(ValueError, match="data.augment_on='gpu' is unknown"):
         dm("gpu")
+
+
+def test_fmatrix_sample_data_refuses_the_device_path():
+    with pytest.raises(ValueError, match="task=fmatrix needs data.augment_on=worker"):
+        SampleDataModule(task="fmatrix", train_photos=["astronaut"], val_photos=["clock"], test_photos=["coffee"],
+                         augment_on="device")
+
+
+def test_channels_last_cnn_gives_the_same_output():
+    from geo_transfer.models.module import GeoTransferModule
+
+    def module(**kw):
+        torch.manual_seed(0)
+        return GeoTransferModule(backbone=dict(name="tiny_resnet", pretrained=False), encoder=dict(),
+                                 task=dict(name="rigid"), optim=dict(), **kw).eval()
+
+    fast, ref = module(channels_last=True), module()
+    fast.prepare_for_device()
+    conv = next(m for m in fast.backbone.modules() if isinstance(m, torch.nn.Conv2d))  # the stem
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    assert not next(m for m in ref.backbone.modules() if isinstance(m, torch.nn.Conv2d)).weight.is_contiguous(
+        memory_format=torch.channels_last)
+    x1, x2 = torch.randn(2, 3, 224, 224), torch.randn(2, 3, 224, 224)
+    with torch.no_grad():
+        torch.testing.assert_close(fast(x1, x2), ref(x1, x2), rtol=1e-4, atol=1e-5)
