@@ -112,12 +112,11 @@ def test_channels_last_cnn_gives_the_same_output():
 
     fast, ref = module(channels_last=True), module()
     fast.prepare_for_device()
-    def conv(m):  # a weight whose two layouts differ
-        return next(c for c in m.backbone.modules() if isinstance(c, torch.nn.Conv2d) and c.in_channels > 3
-                    and c.kernel_size[0] > 1).weight
-
-    assert conv(fast).is_contiguous(memory_format=torch.channels_last)
-    assert not conv(ref).is_contiguous(memory_format=torch.channels_last)
+    seen = {}
+    for name, m in (("fast", fast), ("ref", ref)):
+        m.backbone.register_forward_pre_hook(
+            lambda mod, args, name=name: seen.__setitem__(name, args[0].is_contiguous(memory_format=torch.channels_last)))
     x1, x2 = torch.randn(2, 3, 224, 224), torch.randn(2, 3, 224, 224)
     with torch.no_grad():
         torch.testing.assert_close(fast(x1, x2), ref(x1, x2), rtol=1e-4, atol=1e-5)
+    assert seen == {"fast": True, "ref": False}  # the images reach the backbone in channels-last layout
