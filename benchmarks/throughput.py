@@ -12,9 +12,9 @@ Prints, from one run on this machine:
     python benchmarks/throughput.py [--backbones tiny_resnet dino_vitb16] [--batch-size 8] [--steps 5]
 
 With ``--gpu-table`` it measures instead, on ``--device cuda|cpu``, for each of the seven paper backbones (random
-init) at ``--table-batch-sizes`` (8 and 32): training-step pairs/s (bf16 autocast, channels-last CNNs and fused
-Adam on CUDA; fp32 on CPU), loader pairs/s with ``--workers`` workers on the device path, the backbone's forward
-FLOPs per pair and the whole training step's FLOPs per pair (``torch.utils.flop_counter``), the chip's matmul rate
+init) at ``--table-batch-sizes`` (8 and 32): training-step pairs/s (bf16 autocast and fused Adam on CUDA, fp32
+on CPU; CNNs channels-last everywhere), loader pairs/s with ``--workers`` workers on the device path, the
+backbone's forward FLOPs per pair and the whole training step's FLOPs per pair (``torch.utils.flop_counter``), the chip's matmul rate
 measured in the same run (bf16 on CUDA, fp32 on CPU), and the ratio of the achieved step rate to the FLOP-bound
 rate; it writes the table as JSON (``--json``), which ``python -m geo_transfer.sweeps plan ... --throughput`` reads:
 

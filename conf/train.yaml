@@ -30,7 +30,6 @@ optim:
 
 model:                     # how the network runs (not what it is: checkpoints do not depend on these)
   compile: false           # torch.compile the backbone; off: not yet measured on a GPU (benchmarks/throughput.py --compile), and each run pays the compile time again
-  channels_last: null      # CNN backbones in channels-last memory format; null = on a GPU only
 
 test:
   ckpt: best               # best | last: which checkpoint is tested

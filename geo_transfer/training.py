@@ -61,7 +61,6 @@ def build_module(cfg: DictConfig, pretrained: bool | None = None) -> GeoTransfer
         finetune=cfg.get("finetune", "full"),
         panel_pairs=cfg.get("panel_pairs", 4),
         compile=bool(cfg.get("model", {}).get("compile", False)),
-        channels_last=cfg.get("model", {}).get("channels_last"),
     )
 
 

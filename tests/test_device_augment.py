@@ -101,22 +101,3 @@ def test_fmatrix_sample_data_refuses_the_device_path():
         SampleDataModule(task="fmatrix", train_photos=["astronaut"], val_photos=["clock"], test_photos=["coffee"],
                          augment_on="device")
 
-
-def test_channels_last_cnn_gives_the_same_output():
-    from geo_transfer.models.module import GeoTransferModule
-
-    def module(**kw):
-        torch.manual_seed(0)
-        return GeoTransferModule(backbone=dict(name="tiny_resnet", pretrained=False), encoder=dict(),
-                                 task=dict(name="rigid"), optim=dict(), **kw).eval()
-
-    fast, ref = module(channels_last=True), module()
-    fast.prepare_for_device()
-    assert fast._channels_last and not ref._channels_last
-    vit = GeoTransferModule(backbone=dict(name="tiny_vit", pretrained=False), encoder=dict(), task=dict(name="rigid"),
-                            optim=dict(), channels_last=True)
-    vit.prepare_for_device()
-    assert not vit._channels_last  # ViTs are left as they are
-    x1, x2 = torch.randn(2, 3, 224, 224), torch.randn(2, 3, 224, 224)
-    with torch.no_grad():
-        torch.testing.assert_close(fast(x1, x2), ref(x1, x2), rtol=1e-4, atol=1e-5)

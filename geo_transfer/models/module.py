@@ -37,8 +37,7 @@ class GeoTransferModule(L.LightningModule):
             (the encoder's convolutions and the head), ``head`` (the head only).
         panel_pairs: val pairs drawn in the TensorBoard image panel (0 disables it).
         compile: ``torch.compile`` the backbone in place (parameter names, so checkpoints, unchanged).
-        channels_last: run a CNN backbone in channels-last memory format; ``None`` = on CUDA only (where
-            cuDNN's bf16 convolutions want it); ViTs are never converted.
+            (CNN backbones already run channels-last: see :class:`PairEncoder`.)
     """
 
     def __init__(
@@ -50,7 +49,6 @@ class GeoTransferModule(L.LightningModule):
         finetune: str = "full",
         panel_pairs: int = 4,
         compile: bool = False,
-        channels_last: bool | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -73,8 +71,7 @@ class GeoTransferModule(L.LightningModule):
             if finetune == "head" and self.encoder.conv is not None:
                 self.encoder.conv.requires_grad_(False)
         self.finetune = finetune
-        self.compile_backbone, self.channels_last_cfg = bool(compile), channels_last
-        self._channels_last = False
+        self.compile_backbone = bool(compile)
         self.train()  # Lightning keeps each submodule's mode as it finds it: put the fixed parts in eval now
 
     @property
@@ -94,17 +91,11 @@ class GeoTransferModule(L.LightningModule):
         self.prepare_for_device()
 
     def prepare_for_device(self) -> None:
-        """Apply ``channels_last`` and ``compile`` for the device the module is on (idempotent)."""
-        want = self.device.type == "cuda" if self.channels_last_cfg is None else bool(self.channels_last_cfg)
-        if want and self.backbone.family == "cnn" and not self._channels_last:
-            self.backbone.to(memory_format=torch.channels_last)
-            self._channels_last = True
+        """Compile the backbone if ``compile`` is set (idempotent)."""
         if self.compile_backbone and not getattr(self.backbone, "_compiled_call_impl", None):
             self.backbone.compile()
 
     def forward(self, img1: Tensor, img2: Tensor) -> Tensor:
-        if self._channels_last:
-            img1, img2 = (x.contiguous(memory_format=torch.channels_last) for x in (img1, img2))
         return self.head(self.encoder(img1, img2))
 
     def param_counts(self) -> dict[str, int]:
