@@ -206,8 +206,8 @@ def bench_correspondences(kitti_root: Path, n_items: int) -> None:
 def bench_loader_paths(batch_size: int, n_batches: int, device: torch.device) -> float:
     """(0): one worker's pairs/s on each augmentation path, side by side; returns the ratio batched / per-item."""
     rates = {}
-    for path in ("worker", "device"):
-        rates[path] = loader_pairs_per_s(sample_datamodule("rigid", batch_size, 1, augment_on=path), n_batches)
+    for path, n in (("worker", n_batches), ("device", 4 * n_batches)):  # the fast path: more batches, as long a timing
+        rates[path] = loader_pairs_per_s(sample_datamodule("rigid", batch_size, 1, augment_on=path), n)
     dm = sample_datamodule("rigid", batch_size, 0, augment_on="device")
     raw = [move(b, device) for b in batches(dm, max(2, n_batches // 2))]
     render = render_pairs_per_s(raw, device)
