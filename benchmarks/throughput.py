@@ -14,9 +14,9 @@ Prints, from one run on this machine:
 With ``--gpu-table`` it measures instead, on ``--device cuda|cpu``, for each of the seven paper backbones (random
 init) at ``--table-batch-sizes`` (8 and 32): training-step pairs/s (bf16 autocast and fused Adam on CUDA, fp32
 on CPU; CNNs channels-last everywhere), loader pairs/s with ``--workers`` workers on the device path, the
-backbone's forward FLOPs per pair and the whole training step's FLOPs per pair (``torch.utils.flop_counter``), the chip's matmul rate
-measured in the same run (bf16 on CUDA, fp32 on CPU), and the ratio of the achieved step rate to the FLOP-bound
-rate; it writes the table as JSON (``--json``), which ``python -m geo_transfer.sweeps plan ... --throughput`` reads:
+backbone's forward FLOPs per pair and the training step's (3x the model's forward), counted by
+``torch.utils.flop_counter``, the chip's matmul rate measured in the same run (bf16 on CUDA, fp32 on CPU), and
+the ratio of the achieved step rate to the FLOP-bound rate; it writes the table as JSON (``--json``), which ``python -m geo_transfer.sweeps plan ... --throughput`` reads:
 
     python benchmarks/throughput.py --gpu-table --device cuda --json throughput.json
     python benchmarks/throughput.py --gpu-table --device cpu --steps 1 --table-batch-sizes 2  # end-to-end check
@@ -263,18 +263,23 @@ def step_fn(model: GeoTransferModule, opt, device: torch.device):
     return step
 
 
-def flops_per_pair(model: GeoTransferModule, b: dict, step) -> tuple[float, float]:
-    """(backbone forward FLOPs per pair, training-step FLOPs per pair), counted by FlopCounterMode."""
+def flops_per_pair(model: GeoTransferModule, b: dict) -> tuple[float, float]:
+    """(backbone forward FLOPs per pair, training-step FLOPs per pair), counted by FlopCounterMode.
+
+    The step is counted as 3x the whole model's forward (the backward costs about twice the forward):
+    FlopCounterMode's count of a grouped convolution's backward ignores the groups (a depthwise 3x3
+    conv's backward counts 66x its forward), which would inflate the EfficientNets' steps many times over.
+    """
     from torch.utils.flop_counter import FlopCounterMode
 
     n = len(b["img1"])
-    with FlopCounterMode(display=False) as fc:
-        with torch.no_grad():
-            model.backbone(b["img1"])
-    backbone = 2 * fc.get_total_flops() / n  # two images per pair
-    with FlopCounterMode(display=False) as fc:
-        step(b)
-    return backbone, fc.get_total_flops() / n
+    with torch.no_grad():
+        with FlopCounterMode(display=False) as fc:
+            model.backbone(torch.cat([b["img1"], b["img2"]]))
+        backbone = fc.get_total_flops() / n
+        with FlopCounterMode(display=False) as fc:
+            model.task.loss(model(b["img1"], b["img2"]), b)
+    return backbone, 3 * fc.get_total_flops() / n
 
 
 def gpu_table(args) -> dict:
@@ -308,7 +313,7 @@ def gpu_table(args) -> dict:
                 step(b)
             sync(device)
             step_rate = bs * args.steps / (time.perf_counter() - t)
-            bb_flops, train_flops = flops_per_pair(model, data[0], step)
+            bb_flops, train_flops = flops_per_pair(model, data[0])
             bound = rate / train_flops
             row = dict(backbone=backbone, batch=bs, step_pairs_per_s=step_rate, loader_pairs_per_s=loaders[bs],
                        loader_workers=args.workers, backbone_fwd_flops_per_pair=bb_flops,
