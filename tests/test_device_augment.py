@@ -101,3 +101,16 @@ def test_fmatrix_sample_data_refuses_the_device_path():
         SampleDataModule(task="fmatrix", train_photos=["astronaut"], val_photos=["clock"], test_photos=["coffee"],
                          augment_on="device")
 
+
+
+def test_training_on_the_device_path_is_reproducible(tmp_path):
+    """Through Lightning: the batch is rendered in on_after_batch_transfer, and a seed fixes the run."""
+    from conftest import FAST_RIGID, compose
+
+    from geo_transfer.training import train
+
+    short = ["trainer.max_steps=3", "trainer.val_check_interval=3", "+trainer.limit_val_batches=2",
+             "data.augment_on=device", "data.num_workers=1"]
+    runs = [train(compose([*FAST_RIGID, *short, "seed=3"], tmp_path / str(i)))["test"] for i in range(2)]
+    assert runs[0] == runs[1]
+    assert runs[0]["shift_l2_px"] > 0

@@ -18,7 +18,6 @@ The targets (angle, shift) are drawn in the worker and are identical on both pat
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -106,7 +105,6 @@ def warp(img: Tensor, matrices: Tensor, out: int) -> Tensor:
     return F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
-@dataclass(frozen=True)
 class RigidDeviceAugment:
     """Render a batch of rigid training pairs from sources and per-item parameters, on the batch's device.
 
@@ -123,12 +121,11 @@ class RigidDeviceAugment:
     ``img1``, ``img2`` ``(B, 3, crop, crop)`` float32 normalized, and without ``src``/``crop_xy``/``jitter``.
     """
 
-    crop_size: int
-    outside: str
-    mean: Sequence[float]
-    std: Sequence[float]
-    blur_kernel: int | None
-    jitter: bool
+    # A plain class, not a dataclass: Lightning's batch transfer would try to rebuild a dataclass field by field.
+    def __init__(self, crop_size: int, outside: str, mean: Sequence[float], std: Sequence[float],
+                 blur_kernel: int | None, jitter: bool) -> None:
+        self.crop_size, self.outside, self.mean, self.std = crop_size, outside, tuple(mean), tuple(std)
+        self.blur_kernel, self.jitter = blur_kernel, jitter
 
     def render(self, src: Tensor, crop_xy: Tensor, angle_deg: Tensor, shift_px: Tensor,
                jitter_params: Tensor | None) -> tuple[Tensor, Tensor]:
