@@ -37,7 +37,7 @@ evaluate: $(STAMP) ## evaluate a checkpoint or baseline, e.g. make evaluate ARGS
 weights: $(STAMP) ## download the seven paper backbones' pretrained weights into weights/ (needs the internet)
 	$(PYTHON) -m geo_transfer.models.backbones download --dir weights $(ARGS)
 
-benchmark: $(STAMP) ## data-loader vs training-step throughput, Lightning vs bare PyTorch
+benchmark: $(STAMP) ## loader (batched on the device vs per item) and step throughput; ARGS="--gpu-table --device cuda" for the GPU table
 	HF_HUB_OFFLINE=1 $(PYTHON) benchmarks/throughput.py $(ARGS)
 
 lint: $(STAMP) ## ruff
