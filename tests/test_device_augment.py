@@ -105,9 +105,9 @@ def test_fmatrix_sample_data_refuses_the_device_path():
 
 def test_training_on_the_device_path_is_reproducible(tmp_path):
     """Through Lightning: the batch is rendered in on_after_batch_transfer, and a seed fixes the run."""
-    from conftest import FAST_RIGID, compose
-
     from geo_transfer.training import train
+
+    from conftest import FAST_RIGID, compose
 
     short = ["trainer.max_steps=3", "trainer.val_check_interval=3", "+trainer.limit_val_batches=2",
              "data.augment_on=device", "data.num_workers=1"]
