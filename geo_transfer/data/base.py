@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, default_collate
 
+DEVICE_AUGMENT_KEY = "device_augment"  # see geo_transfer.data.device_augment
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -193,7 +194,8 @@ def collate_pairs(items: list[dict[str, Any]]) -> dict[str, Any]:
     """
     meta = [it.get("meta", {}) for it in items]
     ragged = {k for k in ("pts1", "pts2") if k in items[0]}
-    dense = [{k: v for k, v in it.items() if k not in ragged and k != "meta"} for it in items]
+    passed = {"meta", DEVICE_AUGMENT_KEY}  # not collated: per-item records, and the renderer of the batch
+    dense = [{k: v for k, v in it.items() if k not in ragged and k not in passed} for it in items]
     batch = default_collate(dense)
     if ragged:
         n_max = max(1, max(len(it["pts1"]) for it in items))
@@ -207,6 +209,8 @@ def collate_pairs(items: list[dict[str, Any]]) -> dict[str, Any]:
             batch[k] = out
         batch["pts_mask"] = mask
     batch["meta"] = meta
+    if DEVICE_AUGMENT_KEY in items[0]:  # rendered on the training device (data.augment_on=device)
+        batch[DEVICE_AUGMENT_KEY] = items[0][DEVICE_AUGMENT_KEY]
     return batch
 
 
@@ -219,7 +223,7 @@ class PairDataModule(L.LightningDataModule):
         n_splits: number of disjoint parts the training pool is divided into.
         subset_seed: seed of the subset permutation (kept separate from the training seed).
         eval_seed: seed of the deterministic val/test pairs.
-        batch_size, num_workers, pin_memory: loader settings.
+        batch_size, num_workers, pin_memory: loader settings (``pin_memory=None``: pinned when CUDA is available).
         image_size: side every image is resized to before cropping (paper: 256).
         crop_size: network input side (paper: 224).
         mean, std: the backbone's input normalization.
@@ -238,7 +242,7 @@ class PairDataModule(L.LightningDataModule):
         eval_seed: int = 1234,
         batch_size: int = 32,
         num_workers: int = 2,
-        pin_memory: bool = False,
+        pin_memory: bool | None = None,
         image_size: int = 256,
         crop_size: int = 224,
         mean: Sequence[float] = IMAGENET_MEAN,
@@ -280,7 +284,7 @@ class PairDataModule(L.LightningDataModule):
             sampler=sampler,
             drop_last=train and len(ds) > self.batch_size,
             num_workers=self.num_workers,
-            pin_memory=self.pin_memory,
+            pin_memory=torch.cuda.is_available() if self.pin_memory is None else self.pin_memory,
             persistent_workers=self.num_workers > 0,
             collate_fn=collate_pairs,
         )

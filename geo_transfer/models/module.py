@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 from torchmetrics import MeanMetric
 
+from geo_transfer.data.device_augment import apply_device_augment
 from geo_transfer.models.backbones import create_backbone
 from geo_transfer.models.encoder import PairEncoder
 from geo_transfer.models.tasks import make_task
@@ -35,6 +36,8 @@ class GeoTransferModule(L.LightningModule):
         finetune: what trains: ``full`` (all that the backbone config leaves unfrozen), ``head_conv``
             (the encoder's convolutions and the head), ``head`` (the head only).
         panel_pairs: val pairs drawn in the TensorBoard image panel (0 disables it).
+        compile: ``torch.compile`` the backbone in place (parameter names, so checkpoints, unchanged).
+            (CNN backbones already run channels-last: see :class:`PairEncoder`.)
     """
 
     def __init__(
@@ -45,6 +48,7 @@ class GeoTransferModule(L.LightningModule):
         optim: dict,
         finetune: str = "full",
         panel_pairs: int = 4,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -67,6 +71,7 @@ class GeoTransferModule(L.LightningModule):
             if finetune == "head" and self.encoder.conv is not None:
                 self.encoder.conv.requires_grad_(False)
         self.finetune = finetune
+        self.compile_backbone = bool(compile)
         self.train()  # Lightning keeps each submodule's mode as it finds it: put the fixed parts in eval now
 
     @property
@@ -82,6 +87,14 @@ class GeoTransferModule(L.LightningModule):
                 self.encoder.conv.eval()
         return self
 
+    def on_fit_start(self) -> None:
+        self.prepare_for_device()
+
+    def prepare_for_device(self) -> None:
+        """Compile the backbone if ``compile`` is set (idempotent)."""
+        if self.compile_backbone and not getattr(self.backbone, "_compiled_call_impl", None):
+            self.backbone.compile()
+
     def forward(self, img1: Tensor, img2: Tensor) -> Tensor:
         return self.head(self.encoder(img1, img2))
 
@@ -92,6 +105,10 @@ class GeoTransferModule(L.LightningModule):
             "trainable": sum(p.numel() for p in self.parameters() if p.requires_grad),
             "total": sum(p.numel() for p in self.parameters()),
         }
+
+    def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
+        # data.augment_on=device: the batch holds uint8 sources and per-item parameters; render it here, on the device.
+        return apply_device_augment(batch)
 
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
         pred = self(batch["img1"], batch["img2"])
@@ -144,7 +161,12 @@ class GeoTransferModule(L.LightningModule):
         groups = [{"params": rest, "lr": lr}]
         if bb:
             groups.append({"params": bb, "lr": float(backbone_lr) if backbone_lr is not None else lr})
-        opt = torch.optim.Adam(groups, lr=lr, weight_decay=wd)
+        # optim.fused: null = the fused CUDA kernel when the parameters are on a GPU (same update up to rounding),
+        # else PyTorch's default (foreach on CPU).
+        fused = self.optim_cfg.get("fused")
+        if fused is None:
+            fused = self.device.type == "cuda"
+        opt = torch.optim.Adam(groups, lr=lr, weight_decay=wd, **({"fused": True} if fused else {}))
         schedule = self.optim_cfg.get("scheduler")
         if schedule is None:
             return opt
