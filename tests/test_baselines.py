@@ -7,7 +7,6 @@ import torch
 from geo_transfer.baselines import score_baselines
 from geo_transfer.baselines.sift_ransac import estimate_fundamental
 from geo_transfer.baselines.simple import mean_fundamental
-from geo_transfer.data.sample_datamodule import SampleDataModule
 from geo_transfer.geometry.epipolar import symmetric_epipolar_distance
 from geo_transfer.geometry.fundamental import normalize_fundamental
 from geo_transfer.models.tasks import FundamentalTask
@@ -20,16 +19,6 @@ def test_mean_fundamental_aligns_signs():
     signs = torch.tensor([1, -1, 1, -1, -1, 1.0], dtype=F.dtype)[:, None, None]
     mean = mean_fundamental(noisy * signs)  # raw sign flips must not cancel out
     assert torch.allclose(mean, F, atol=0.02)
-
-
-@pytest.fixture(scope="module")
-def planar_dm(tmp_path_factory):
-    dm = SampleDataModule(task="fmatrix", train_photos=["astronaut", "rocket"], val_photos=["camera"],
-                          test_photos=["coffee", "chelsea"], n_splits=1, batch_size=4, num_workers=0,
-                          scene={"train_scenes": 12, "val_scenes": 4, "test_scenes": 8},
-                          cache_dir=str(tmp_path_factory.mktemp("cache")))
-    dm.setup()
-    return dm
 
 
 def test_baselines_on_planar_scenes(planar_dm):

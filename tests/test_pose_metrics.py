@@ -11,7 +11,6 @@ import torch
 from geo_transfer.baselines import score_baselines
 from geo_transfer.data.base import collate_pairs
 from geo_transfer.data.correspondences import orb_matches, sift_matches
-from geo_transfer.data.sample_datamodule import SampleDataModule
 from geo_transfer.geometry.fundamental import fundamental_from_pose, normalize_fundamental
 from geo_transfer.geometry.pose import pose_auc
 from geo_transfer.metrics import POSE_METRIC_KEYS, PoseAUC
@@ -20,16 +19,6 @@ from geo_transfer.models.tasks import FundamentalTask
 from conftest import compose
 
 POSE_KEYS = {"rot_err_deg", "t_err_deg", "pose_auc@5", "pose_auc@10", "pose_auc@20"}
-
-
-@pytest.fixture(scope="module")
-def planar_dm(tmp_path_factory):
-    dm = SampleDataModule(task="fmatrix", train_photos=["astronaut", "rocket"], val_photos=["camera"],
-                          test_photos=["coffee", "chelsea"], n_splits=1, batch_size=4, num_workers=0,
-                          scene={"train_scenes": 8, "val_scenes": 4, "test_scenes": 8},
-                          cache_dir=str(tmp_path_factory.mktemp("cache")))
-    dm.setup()
-    return dm
 
 
 def test_item_cameras_reproduce_the_item_f(planar_dm):
