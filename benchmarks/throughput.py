@@ -336,7 +336,8 @@ def gpu_table(args) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--backbones", nargs="+", default=["tiny_resnet", "dino_vitb16"])
-    ap.add_argument("--batch-size", type=int, nargs="+", default=[16, 4], help="one per backbone (or one for all)")
+    ap.add_argument("--batch-size", type=int, nargs="+", default=None,
+                    help="one per backbone, or one for all (default: 16 for the tiny backbones, 4 for the others)")
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--shared-data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -360,7 +361,11 @@ def main() -> None:
     print("(0) rigid loader per worker: batched augmentation on the device vs per item in the worker")
     bench_loader_paths(args.loader_batch_size, 8, torch.device(args.device))
     print("(a, b) rigid task on data=sample, random init")
-    sizes = args.batch_size * len(args.backbones) if len(args.batch_size) == 1 else args.batch_size
+    sizes = args.batch_size or [16 if name.startswith("tiny") else 4 for name in args.backbones]
+    if len(sizes) == 1:
+        sizes = sizes * len(args.backbones)
+    if len(sizes) != len(args.backbones):
+        ap.error(f"--batch-size: {len(sizes)} sizes for {len(args.backbones)} backbones; give one, or one per backbone")
     for name, bs in zip(args.backbones, sizes, strict=True):
         bench_backbone(name, bs, args.steps, args.workers)
     print("(c) fmatrix task")
