@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hydra.utils import instantiate
@@ -28,6 +29,16 @@ def _run(script: str, args: list[str]) -> subprocess.CompletedProcess:
     return done
 
 
+def ddp_and_single(overrides: list[str], tmp_path: Path) -> tuple[Path, dict, dict]:
+    """Train ``overrides`` on two CPU ranks, then test its best checkpoint in one process over the whole test
+    set; ``(DDP run dir, its metrics.json, the single-process metrics.json)``."""
+    run, single = tmp_path / "ddp", tmp_path / "single"
+    _run("train.py", [*overrides, "trainer=ddp_cpu", f"hydra.run.dir={run}"])
+    _run("evaluate.py", ["trainer=cpu", "logger=none", f"ckpt_path={run / 'checkpoints' / 'best.ckpt'}",
+                         f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={single}"])
+    return run, json.loads((run / "metrics.json").read_text()), json.loads((single / "metrics.json").read_text())
+
+
 @pytest.mark.slow
 def test_two_rank_test_metrics_equal_one_process_and_rank_zero_writes(tmp_path):
     overrides = [*FAST_RIGID, *DATA, *SMALL, f"paths.cache_dir={tmp_path / 'cache'}"]
@@ -35,13 +46,7 @@ def test_two_rank_test_metrics_equal_one_process_and_rank_zero_writes(tmp_path):
     dm.setup("test")
     assert len(dm.test_set) == 9  # odd: 5 + 4 items on the two ranks, none repeated
 
-    run, single = tmp_path / "ddp", tmp_path / "single"
-    _run("train.py", [*overrides, "trainer=ddp_cpu", f"hydra.run.dir={run}"])
-    ddp = json.loads((run / "metrics.json").read_text())
-    # The same checkpoint tested in one process over the whole test set.
-    _run("evaluate.py", ["trainer=cpu", "logger=none", f"ckpt_path={run / 'checkpoints' / 'best.ckpt'}",
-                         f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={single}"])
-    one = json.loads((single / "metrics.json").read_text())
+    run, ddp, one = ddp_and_single(overrides, tmp_path)
     assert ddp["n_train"] == one["n_train"] == 8
     assert set(ddp["test"]) == set(one["test"]) >= {"shift_l2_px", "angle_mae_deg", "loss"}
     # The task metrics are torchmetrics with summed states. test/loss is not compared: it is a plain

@@ -190,20 +190,13 @@ def test_new_baselines_through_evaluate(baseline, tmp_path):
 @pytest.mark.slow
 def test_two_rank_pose_metrics_equal_one_process(tmp_path):
     """The AUCs keep every error (concatenated over ranks), the means sums: both must match one process."""
-    import json
-
-    from test_ddp import SMALL, _run
+    from test_ddp import SMALL, ddp_and_single
 
     overrides = ["task=fmatrix", "data=sample", "backbone=tiny_resnet", "logger=none", "data.batch_size=2",
                  "data.num_workers=0", "trainer.enable_progress_bar=false", "+data.scene.train_scenes=4",
                  "+data.scene.val_scenes=2", "+data.scene.test_scenes=5", *SMALL,
                  f"paths.cache_dir={tmp_path / 'cache'}"]
-    run, single = tmp_path / "ddp", tmp_path / "single"
-    _run("train.py", [*overrides, "trainer=ddp_cpu", f"hydra.run.dir={run}"])
-    ddp = json.loads((run / "metrics.json").read_text())
-    _run("evaluate.py", ["trainer=cpu", "logger=none", f"ckpt_path={run / 'checkpoints' / 'best.ckpt'}",
-                         f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={single}"])
-    one = json.loads((single / "metrics.json").read_text())
+    _, ddp, one = ddp_and_single(overrides, tmp_path)
     for k in (*sorted(POSE_KEYS), "pose_failed", "pose_skipped_small_t"):
         assert ddp["test"][k] == pytest.approx(one["test"][k], rel=1e-6, abs=1e-9), k
 
