@@ -41,8 +41,9 @@ sys.path.insert(0, str(ROOT))
 import lightning as L  # noqa: E402
 import torch  # noqa: E402
 
+from geo_transfer.data.base import PairDataModule  # noqa: E402
 from geo_transfer.data.device_augment import apply_device_augment  # noqa: E402
-from geo_transfer.data.sample_datamodule import SampleDataModule  # noqa: E402
+from geo_transfer.data.sample_datamodule import SampleData  # noqa: E402
 from geo_transfer.models.backbones import PAPER_BACKBONES  # noqa: E402
 from geo_transfer.models.module import GeoTransferModule  # noqa: E402
 
@@ -53,9 +54,9 @@ PHOTOS = dict(
 )
 
 
-def sample_datamodule(task: str, batch_size: int, num_workers: int, **kw) -> SampleDataModule:
-    dm = SampleDataModule(task=task, batch_size=batch_size, num_workers=num_workers, n_splits=1, tile_stride=32,
-                          jitter=dict(brightness=0.2, contrast=0.2, blur_prob=0.5), **PHOTOS, **kw)
+def sample_datamodule(task: str, batch_size: int, num_workers: int, **kw) -> PairDataModule:
+    dm = getattr(SampleData, task)(batch_size=batch_size, num_workers=num_workers, n_splits=1, tile_stride=32,
+                                   jitter=dict(brightness=0.2, contrast=0.2, blur_prob=0.5), **PHOTOS, **kw)
     dm.setup()
     return dm
 

@@ -105,9 +105,9 @@ class StopAtStep(_LightningCallback):
 @pytest.fixture(scope="module")
 def planar_dm(tmp_path_factory):
     """F data on planar scenes over the embedded photos (exact F, cameras and correspondences known)."""
-    from geo_transfer.data.sample_datamodule import SampleDataModule
+    from geo_transfer.data.planar_datamodule import PlanarDataModule
 
-    dm = SampleDataModule(task="fmatrix", train_photos=["astronaut", "rocket"], val_photos=["camera"],
+    dm = PlanarDataModule(train_photos=["astronaut", "rocket"], val_photos=["camera"],
                           test_photos=["coffee", "chelsea"], n_splits=1, batch_size=4, num_workers=0,
                           scene={"train_scenes": 12, "val_scenes": 4, "test_scenes": 8},
                           cache_dir=str(tmp_path_factory.mktemp("cache")))

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from hydra.utils import get_class
 
 from geo_transfer.models.backbones import WeightsNotFoundError
 from geo_transfer.training import train
@@ -224,7 +225,8 @@ def test_evaluation_config_merges_data_overrides(trained, tmp_path):
     best = trained / "checkpoints" / "best.ckpt"
     cfg = compose([f"ckpt_path={best}", "data.num_workers=3", "data.batch_size=2"], tmp_path, config_name="eval")
     out = evaluation_config(cfg, [f"ckpt_path={best}", "data.num_workers=3", "data.batch_size=2"])
-    assert out.data._target_.endswith("SampleDataModule") and out.data.tile_stride == 128 and out.data.n == 8
+    assert get_class(out.data._target_).__name__ == "SampleDataModule"
+    assert out.data.tile_stride == 128 and out.data.n == 8
     assert (out.data.num_workers, out.data.batch_size) == (3, 2)
     switched = evaluation_config(compose([f"ckpt_path={best}", "data=kitti"], tmp_path, config_name="eval"),
                                  [f"ckpt_path={best}", "data=kitti"])

@@ -6,6 +6,9 @@ import pytest
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
+from geo_transfer.data.planar_datamodule import PlanarDataModule
+from geo_transfer.data.sample_datamodule import SampleDataModule
+
 from conftest import CONF_DIR, compose
 
 BACKBONES = sorted(p.stem for p in (CONF_DIR / "backbone").glob("*.yaml"))
@@ -31,7 +34,21 @@ def test_compose_every_backbone_and_task(backbone, task, tmp_path):
 
 def test_command_line_data_wins_over_the_task_default(tmp_path):
     cfg = compose(["task=fmatrix", "data=sample"], tmp_path)
-    assert cfg.data._target_.endswith("SampleDataModule") and cfg.data.task == "fmatrix"
+    assert get_class(cfg.data._target_) is PlanarDataModule  # data=sample follows the task
+
+
+@pytest.mark.parametrize("task, module", [("rigid", SampleDataModule), ("fmatrix", PlanarDataModule)])
+def test_sample_data_builds_the_data_module_of_the_task(task, module, tmp_path):
+    from hydra.utils import instantiate
+
+    cfg = compose([f"task={task}", "data=sample"], tmp_path)
+    dm = instantiate(cfg.data)  # constructors only store and check their arguments
+    assert type(dm) is module and dm.name == "sample"
+    assert dm.groups["test"] == list(cfg.data.test_photos)
+    # the module is picked when the config is resolved, so a task taken over later (evaluate.py: the
+    # checkpoint's) still gets its own data module
+    cfg.task = compose(["task=rigid" if task == "fmatrix" else "task=fmatrix"], tmp_path).task
+    assert get_class(cfg.data._target_) is ({SampleDataModule, PlanarDataModule} - {module}).pop()
 
 
 def test_paper_numbers_are_the_defaults(tmp_path):

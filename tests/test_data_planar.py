@@ -11,8 +11,8 @@ import torch
 
 from geo_transfer.data.base import collate_pairs
 from geo_transfer.data.images import to_uint8
+from geo_transfer.data.planar_datamodule import PlanarDataModule
 from geo_transfer.data.planar_scenes import PlanarSceneConfig
-from geo_transfer.data.sample_datamodule import SampleDataModule
 from geo_transfer.geometry.epipolar import symmetric_epipolar_error
 
 POOLS = {"train_scenes": 16, "val_scenes": 6, "test_scenes": 6}
@@ -20,12 +20,12 @@ KEYS = {"img1", "img2", "F", "pts1", "pts2", "meta", "K1", "K2", "R", "t"}
 MEAN, STD = (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)
 
 
-def planar_dm(cache_dir=None, **overrides) -> SampleDataModule:
-    kwargs = dict(task="fmatrix", train_photos=["astronaut", "camera", "brick", "rocket"], val_photos=["clock"],
+def planar_dm(cache_dir=None, **overrides) -> PlanarDataModule:
+    kwargs = dict(train_photos=["astronaut", "camera", "brick", "rocket"], val_photos=["clock"],
                   test_photos=["coffee"], n=None, split=0, n_splits=2, scene=dict(POOLS), cache_dir=cache_dir,
                   num_workers=0, batch_size=4, mean=MEAN, std=STD)
     kwargs.update(overrides)
-    dm = SampleDataModule(**kwargs)
+    dm = PlanarDataModule(**kwargs)
     dm.setup()
     return dm
 

@@ -8,8 +8,10 @@ import torch
 from geo_transfer.data.base import collate_pairs
 from geo_transfer.data.device_augment import apply_device_augment, gaussian_kernels
 from geo_transfer.data.images import Jitter, resize, to_uint8
+from geo_transfer.data.photos import load_photo
+from geo_transfer.data.planar_datamodule import PlanarDataModule
 from geo_transfer.data.rigid_pairs import RigidPairDataset
-from geo_transfer.data.sample_datamodule import SampleDataModule, load_photo
+from geo_transfer.data.sample_datamodule import SampleDataModule
 
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 PHOTOS = ("astronaut", "coffee", "rocket", "camera")
@@ -98,8 +100,7 @@ def test_loader_batches_are_the_same_function_of_seed_epoch_and_item():
 
 def test_fmatrix_sample_data_refuses_the_device_path():
     with pytest.raises(ValueError, match="task=fmatrix needs data.augment_on=worker"):
-        SampleDataModule(task="fmatrix", train_photos=["astronaut"], val_photos=["clock"], test_photos=["coffee"],
-                         augment_on="device")
+        PlanarDataModule(train_photos=["astronaut"], val_photos=["clock"], test_photos=["coffee"], augment_on="device")
 
 
 

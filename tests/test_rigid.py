@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from geo_transfer.data.images import resize, to_uint8
+from geo_transfer.data.photos import load_photo
 from geo_transfer.data.rigid_pairs import RigidPairDataset
-from geo_transfer.data.sample_datamodule import load_photo
 from geo_transfer.geometry.rigid import (
     angle_error_deg,
     denormalize_rigid,

@@ -1,7 +1,8 @@
 # The embedded default: photos that ship with scikit-image, no download (see geo_transfer/data/sample_datamodule.py).
 # task=rigid: overlapping 256x256 tiles of each photo; task=fmatrix: planar two-view scenes textured with them.
-_target_: geo_transfer.data.sample_datamodule.SampleDataModule
-task: ${task.name}
+# The data module follows task.name: SampleData.rigid = SampleDataModule, SampleData.fmatrix = PlanarDataModule
+# (oc.select: read alone, without a task, this file names the rigid one).
+_target_: geo_transfer.data.sample_datamodule.SampleData.${oc.select:task.name,rigid}
 train_photos: [astronaut, camera, rocket, moon, brick, grass, gravel, hubble_deep_field, immunohistochemistry, retina, cell, motorcycle_left, page, text]
 val_photos: [clock, coins]
 test_photos: [coffee, chelsea]   # test pairs come from photos never used for training
@@ -24,7 +25,7 @@ jitter:                    # the paper names brightness, contrast and Gaussian b
   blur_prob: 1.0
   blur_sigma: [0.1, 0.35]
   blur_kernel: 3            # null: a kernel sized from sigma
-scene: {}               # task=fmatrix: overrides of the planar-scene defaults (geo_transfer/data/planar_scenes.py), e.g. +data.scene.train_scenes=100
+scene: {}               # task=fmatrix: overrides of the planar-scene defaults (geo_transfer/data/planar_scenes.py PlanarSceneConfig), e.g. +data.scene.train_scenes=100
 batch_size: 32
 num_workers: 2
 pin_memory: null        # null: pinned when a GPU is present

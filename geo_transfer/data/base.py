@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, default_collate
 
+from geo_transfer.data.subsets import Window, subset_windows
+
 DEVICE_AUGMENT_KEY = "device_augment"  # see geo_transfer.data.device_augment
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -231,6 +233,9 @@ class PairDataModule(L.LightningDataModule):
     """
 
     name = "pairs"
+    #: How :meth:`train_subset` takes the ``n`` items from the split's part: a seeded random sample here; the
+    #: F modules of real sequences set it from ``data.subset_mode`` (contiguous windows by default).
+    subset_mode = "random"
 
     def __init__(
         self,
@@ -262,6 +267,22 @@ class PairDataModule(L.LightningDataModule):
 
     def build_datasets(self) -> tuple[Dataset, Dataset, Dataset]:
         raise NotImplementedError
+
+    def train_subset(self, parts: Sequence[np.ndarray], sequence_of: Sequence | None = None) -> list[Window]:
+        """The training subset that ``data.n``, ``data.split`` and :attr:`subset_mode` select from the pool.
+
+        The one place where every data module turns those keys into its training items: the first ``quota``
+        items of each returned window (:func:`~geo_transfer.data.subsets.subset_indices`), later items of a
+        window replacing unusable ones where a module finds some. Nested across ``n``, disjoint across splits.
+
+        Args:
+            parts: the ``n_splits`` disjoint parts of the training pool, item indices of the pool.
+            sequence_of: ``sequence_of[i]``: the sequence of pool item ``i`` (``subset_mode=window`` only).
+
+        Raises:
+            ValueError: a ``data.n`` or ``data.split`` that the pool cannot give (the message says which).
+        """
+        return subset_windows(parts, self.n, self.split, self.subset_seed, self.subset_mode, sequence_of)
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:

@@ -31,12 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from geo_transfer.data.fmatrix_pairs import (
-    FundamentalDataModule,
-    ViewPair,
-    read_image_size,
-    sequential_frame_pairs,
-)
+from geo_transfer.data.fmatrix_pairs import FundamentalDataModule, ViewPair, sequential_frame_pairs
+from geo_transfer.data.images import read_image_size
 from geo_transfer.data.sceneflow_io import read_sceneflow_camera_data
 from geo_transfer.data.subsets import random_parts
 from geo_transfer.geometry.camera import blender_to_opencv, relative_pose

@@ -110,6 +110,18 @@ def read_image(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def read_image_size(path: str | Path) -> tuple[int, int]:
+    """``(W, H)`` of an image file from its header, without decoding the pixels."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image not found: {path}")
+    try:
+        with Image.open(path) as im:
+            return im.size
+    except OSError as e:
+        raise ValueError(f"cannot read the image header of {path}: {e}") from None
+
+
 def check_complete(path: str | Path) -> None:
     """Make sure the whole of an image file decodes, whatever its format.
 

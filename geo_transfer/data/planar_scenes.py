@@ -1,4 +1,4 @@
-"""Synthetic two-view scenes of textured planes: the embedded default of the F task (``data=sample task=fmatrix``).
+"""Synthetic two-view scenes of textured planes, the geometry and rendering of ``data=sample task=fmatrix``.
 
 Each scene is a few rectangles (3-4 by default) at different depths and tilts, textured with crops of the
 scikit-image photos of its stage (train, val and test use disjoint photos), seen by two pinhole cameras with
@@ -11,11 +11,12 @@ Geometry: camera 1 is the world frame (OpenCV axes, z forward); camera 2 is at a
 direction, ``baseline`` long) with a random small rotation, X2 = R X1 + t with t = -R C2; both share one K per
 scene (random focal length, principal point near the centre). Views are rendered at ``image_size`` x
 ``image_size`` and then cropped like the real datasets by
-:class:`~geo_transfer.data.fmatrix_pairs.FundamentalPairDataset`.
+:class:`~geo_transfer.data.fmatrix_dataset.FundamentalPairDataset`.
 
 Every scene is a pure function of ``(seed, stage, index)`` and the stage's photos; the pool of each stage has a
 fixed size (``train_scenes``, ``val_scenes``, ``test_scenes``), and only the scenes a run uses are rendered,
-once, into the image cache.
+once, into the image cache. Pure functions of numbers and images: the data module that turns the scenes into
+datasets is :class:`~geo_transfer.data.planar_datamodule.PlanarDataModule`.
 """
 
 from __future__ import annotations
@@ -23,15 +24,12 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, fields
-from functools import lru_cache, partial
 
 import cv2
 import numpy as np
 import torch
 
-from geo_transfer.data.fmatrix_pairs import FundamentalPairDataset, PairRecord
-from geo_transfer.data.images import build_image_array, resize
-from geo_transfer.data.subsets import few_shot_subset, random_parts
+from geo_transfer.data.images import resize
 from geo_transfer.geometry.fundamental import fundamental_from_pose
 
 STAGES = ("train", "val", "test")
@@ -314,7 +312,7 @@ def render_views(scene: PlanarScene, size: int, photos: list[np.ndarray]) -> tup
     return views[0], views[1]
 
 
-class _PairRenderer:
+class PairRenderer:
     """Image loaders of one scene's two views that render both on the first call (textures are shared)."""
 
     def __init__(self, scene: PlanarScene, size: int, photos: list[np.ndarray]) -> None:
@@ -362,19 +360,6 @@ def scene_points(scene: PlanarScene, size: int, n_points: int) -> tuple[np.ndarr
     return pts1[order].astype(np.float32), pts2[order].astype(np.float32)
 
 
-@lru_cache(maxsize=64)
-def _photo(name: str, max_side: int = 768) -> np.ndarray:
-    from geo_transfer.data.sample_datamodule import load_photo
-
-    img = load_photo(name)
-    h, w = img.shape[:2]
-    s = max_side / max(h, w)
-    if s < 1:
-        img = resize(img, (round(w * s), round(h * s)))
-    img.setflags(write=False)
-    return img
-
-
 def scene_rng(seed: int, stage: str, index: int) -> np.random.Generator:
     """The generator of scene ``index`` of ``stage``'s pool."""
     return np.random.default_rng([seed, STAGES.index(stage), index])
@@ -398,58 +383,3 @@ def stage_scenes(
         scenes.append(scene)
         points.append(pts)
     return scenes, points
-
-
-def build_planar_scene_datasets(dm) -> tuple[FundamentalPairDataset, FundamentalPairDataset, FundamentalPairDataset]:
-    """Train, val and test datasets of planar scenes for a :class:`~geo_transfer.data.sample_datamodule.SampleDataModule`.
-
-    Reads from ``dm``: ``groups`` (photo names per stage), ``scene`` (overrides of :class:`PlanarSceneConfig`),
-    ``n``, ``split``, ``n_splits``, ``subset_seed`` (few-shot subsets of the training pool: disjoint random parts,
-    nested across ``n``), ``eval_seed``, ``image_size``, ``crop_size``, ``mean``, ``std``, ``cache_dir``.
-    Items have exactly the keys of the KITTI and FlyingThings3D items.
-    """
-    cfg = PlanarSceneConfig.from_dict(dm.scene)
-    size = dm.image_size
-    datasets = []
-    for stage in STAGES:
-        names = list(dm.groups[stage])
-        if not names:
-            raise ValueError(f"data=sample task=fmatrix: no {stage}_photos to texture the {stage} scenes with")
-        photos = [_photo(n) for n in names]
-        n_pool = cfg.pool_size(stage)
-        if stage == "train":
-            parts = random_parts(n_pool, dm.n_splits, dm.subset_seed)
-            indices = few_shot_subset(parts, dm.n, dm.split, dm.subset_seed)
-        else:
-            indices = np.arange(n_pool)
-        scenes, points = stage_scenes(cfg, photos, stage, indices, size)
-        ident = f"{cfg.key()}|{','.join(names)}"
-        loaders, view_names = [], []
-        for i, scene in zip(indices, scenes, strict=True):
-            renderer = _PairRenderer(scene, size, photos)
-            for view in (0, 1):
-                loaders.append(partial(renderer, view))
-                view_names.append(f"planar|{stage}|{int(i)}|{view}|{ident}")
-        images = build_image_array(loaders, view_names, size, dm.cache_dir, f"sample-planar-{stage}")
-        records = [
-            PairRecord(
-                2 * k, 2 * k + 1, scene.fundamental(), (size, size), (size, size),
-                {"sequence": f"planar/{stage}", "frame1": int(i), "frame2": int(i), "camera1": "view1", "camera2": "view2"},
-                scene.K, scene.K, scene.R, scene.t,
-            )
-            for k, (i, scene) in enumerate(zip(indices, scenes, strict=True))
-        ]
-        datasets.append(
-            FundamentalPairDataset(
-                images,
-                records,
-                points,
-                train=stage == "train",
-                random_crop=cfg.crop == "random",
-                crop_size=dm.crop_size,
-                mean=dm.mean,
-                std=dm.std,
-                eval_seed=dm.eval_seed + STAGES.index(stage),
-            )
-        )
-    return tuple(datasets)

@@ -16,7 +16,7 @@ from torch.utils.data import Dataset
 from geo_transfer.data.base import PairDataModule, crop_origin, eval_crop_rng, item_rng
 from geo_transfer.data.device_augment import BATCH_KEY, RigidDeviceAugment, check_augment_on, source_tensor
 from geo_transfer.data.images import Jitter, build_image_array, to_tensor
-from geo_transfer.data.subsets import few_shot_subset, random_parts
+from geo_transfer.data.subsets import random_parts, subset_indices
 from geo_transfer.geometry.rigid import image_center, normalize_rigid, rigid_matrix
 
 OUTSIDE = ("source", "black")
@@ -168,9 +168,7 @@ class RigidDataModule(PairDataModule):
         for stage, (loaders, names) in self.sources().items():
             images = build_image_array(loaders, names, self.image_size, self.cache_dir, f"{self.name}-{stage}")
             if stage == "train":
-                indices = few_shot_subset(
-                    random_parts(len(images), self.n_splits, self.subset_seed), self.n, self.split, self.subset_seed
-                )
+                indices = subset_indices(self.train_subset(random_parts(len(images), self.n_splits, self.subset_seed)))
             else:
                 indices = np.arange(len(images))
             per_image = {"train": 1, "val": self.val_pairs_per_image, "test": self.test_pairs_per_image}[stage]

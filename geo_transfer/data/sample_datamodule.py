@@ -1,9 +1,13 @@
 """The embedded default data (``data=sample``): photos that ship with scikit-image, no download.
 
-For ``task=rigid`` each photo is resized (shorter side ``photo_size``) and cut into overlapping
-``image_size`` tiles; the tiles of a photo all belong to one of train, val or test, so test pairs
-come from photos never seen in training. For ``task=fmatrix`` the same photos texture planar
-two-view scenes with known cameras (:mod:`geo_transfer.data.planar_scenes`).
+For ``task=rigid`` (:class:`SampleDataModule`) each photo is resized (shorter side ``photo_size``) and cut into
+overlapping ``image_size`` tiles; the tiles of a photo all belong to one of train, val or test, so test pairs
+come from photos never seen in training. For ``task=fmatrix`` the same photos texture planar two-view scenes
+with known cameras (:class:`~geo_transfer.data.planar_datamodule.PlanarDataModule`).
+
+One config serves both tasks: conf/data/sample.yaml's ``_target_`` is ``SampleData.<task.name>``, resolved when
+the data module is built, so the data module always follows the run's task (also when ``evaluate.py`` takes
+the task from a checkpoint).
 """
 
 from __future__ import annotations
@@ -12,45 +16,19 @@ from functools import partial
 
 import numpy as np
 
-from geo_transfer.data.images import as_rgb_uint8, resize
+from geo_transfer.data.photos import load_photo, photo_groups, photo_tiles
+from geo_transfer.data.planar_datamodule import PlanarDataModule
 from geo_transfer.data.rigid_pairs import RigidDataModule
 
 
-def load_photo(name: str) -> np.ndarray:
-    """A scikit-image sample photo as ``(H, W, 3)`` uint8, e.g. ``"astronaut"``, ``"motorcycle_left"``."""
-    import skimage.data
-
-    if name in ("motorcycle_left", "motorcycle_right"):
-        left, right, _ = skimage.data.stereo_motorcycle()
-        return as_rgb_uint8(left if name == "motorcycle_left" else right, name)
-    loader = getattr(skimage.data, name, None)
-    if loader is None or name.startswith("_"):
-        raise ValueError(f"unknown scikit-image photo {name!r}; see skimage.data for the names that ship offline")
-    return as_rgb_uint8(loader(), name)
-
-
-def photo_tiles(img: np.ndarray, tile: int, short_side: int, stride: int) -> list[np.ndarray]:
-    """Resize ``img`` to the given shorter side and cut it into ``tile`` x ``tile`` windows every ``stride`` pixels."""
-    h, w = img.shape[:2]
-    s = short_side / min(h, w)
-    img = resize(img, (max(tile, round(w * s)), max(tile, round(h * s))))
-    h, w = img.shape[:2]
-    return [
-        img[y : y + tile, x : x + tile]
-        for y in range(0, h - tile + 1, stride)
-        for x in range(0, w - tile + 1, stride)
-    ]
-
-
 class SampleDataModule(RigidDataModule):
-    """Scikit-image photos as a small, offline dataset for both tasks.
+    """Rigid pairs from tiles of the scikit-image photos: a small, offline dataset.
 
-    Args (beyond :class:`RigidDataModule`):
-        task: ``rigid`` or ``fmatrix``.
+    Args (beyond :class:`~geo_transfer.data.rigid_pairs.RigidDataModule`):
         train_photos, val_photos, test_photos: disjoint lists of ``skimage.data`` names.
         photo_size: shorter side the photos are resized to before tiling.
         tile_stride: stride of the tiles in pixels.
-        scene: keyword arguments of the planar two-view scenes (``task=fmatrix``).
+        scene: the planar-scene settings of ``task=fmatrix`` (one config serves both tasks); not used here.
     """
 
     name = "sample"
@@ -58,7 +36,6 @@ class SampleDataModule(RigidDataModule):
     def __init__(
         self,
         *,
-        task: str = "rigid",
         train_photos: list[str],
         val_photos: list[str],
         test_photos: list[str],
@@ -68,18 +45,8 @@ class SampleDataModule(RigidDataModule):
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
-        if task not in ("rigid", "fmatrix"):
-            raise ValueError(f"data=sample: unknown task {task!r}; expected 'rigid' or 'fmatrix'")
-        groups = {"train": train_photos, "val": val_photos, "test": test_photos}
-        for a in groups:
-            for b in groups:
-                shared = set(groups[a]) & set(groups[b]) if a < b else set()
-                if shared:
-                    raise ValueError(f"data=sample: photos {sorted(shared)} are in both {a}_photos and {b}_photos")
-        if task == "fmatrix" and self.augment_on == "device":
-            raise ValueError("data.augment_on=device renders rigid pairs only; task=fmatrix needs data.augment_on=worker")
-        self.task, self.groups = task, groups
-        self.photo_size, self.tile_stride, self.scene = photo_size, tile_stride, dict(scene or {})
+        self.groups = photo_groups(train_photos, val_photos, test_photos)
+        self.photo_size, self.tile_stride = photo_size, tile_stride
 
     def sources(self):
         out = {}
@@ -92,9 +59,9 @@ class SampleDataModule(RigidDataModule):
             out[stage] = ([partial(np.asarray, t) for t in tiles], names)
         return out
 
-    def build_datasets(self):
-        if self.task == "rigid":
-            return super().build_datasets()
-        from geo_transfer.data.planar_scenes import build_planar_scene_datasets
 
-        return build_planar_scene_datasets(self)
+class SampleData:
+    """The data module of ``data=sample`` for each task, named by ``task.name``."""
+
+    rigid = SampleDataModule
+    fmatrix = PlanarDataModule

@@ -5,12 +5,14 @@ chunks of each sequence as the paper does for KITTI). Split ``s`` of size ``n`` 
 items of a fixed, seeded permutation of part ``s``. Hence, for one split, the subset of size 32 is
 contained in the subset of size 64, and subsets of different splits never share an item, whatever
 their sizes. The permutation depends on ``subset_seed`` only, not on the training seed, so runs
-that vary the seed train on the same pairs.
+that vary the seed train on the same pairs. Every data module takes its training subset through
+:func:`subset_windows` (:meth:`geo_transfer.data.base.PairDataModule.train_subset`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -146,3 +148,63 @@ def window_orders(parts: Sequence[np.ndarray], group_of: Sequence, split: int) -
     """
     anchor = window_anchor(split, len(parts))
     return [run[window_growth_order(len(run), anchor)] for run in group_runs(parts[split], group_of)]
+
+
+# --- the training subset of a data module ---------------------------------------------------------
+
+
+class Window(NamedTuple):
+    """One run of a training subset: it takes the first ``quota`` items of ``order``.
+
+    Attributes:
+        order: ``(L,)`` int64 item indices in the order they join the subset.
+        quota: how many of them the subset takes. The items after them replace, one at a time, taken items that
+            turn out unusable (F pairs with too few correspondences), so the subset stays nested across ``n``.
+    """
+
+    order: np.ndarray
+    quota: int
+
+
+def subset_windows(
+    parts: Sequence[np.ndarray],
+    n: int | None,
+    split: int,
+    seed: int = 0,
+    mode: str = "random",
+    group_of: Sequence | None = None,
+) -> list[Window]:
+    """The ``n``-item training subset of ``split``, as the windows it is taken from.
+
+    Args:
+        parts: disjoint parts of the training pool (see :func:`random_parts`, :func:`contiguous_parts`).
+        n: subset size; ``None`` (or ``-1``) takes the whole part.
+        split: which part, ``0 <= split < len(parts)``.
+        seed: ``subset_seed`` of the permutation inside the part (``random`` only).
+        mode: ``random``: one window, the seeded permutation of the part (:func:`few_shot_subset`), quota ``n``;
+            ``window``: one window per group of the part (:func:`window_orders`), quotas in proportion to the
+            groups' sizes summing to ``n`` (:func:`proportional_quotas`).
+        group_of: ``group_of[i]``: the group (sequence) of item ``i``; needed by ``window``.
+
+    Raises:
+        ValueError: ``split`` out of range, ``n`` larger than the part, an unknown ``mode``, or ``window``
+            without groups.
+    """
+    few_shot_subset(parts, n, split, seed)  # raises early for a bad n or split
+    if mode not in SUBSET_MODES:
+        raise ValueError(f"data.subset_mode={mode!r}: expected one of {SUBSET_MODES}")
+    if mode == "random":
+        order = few_shot_subset(parts, None, split, seed)
+        return [Window(order, len(order) if n is None or n == -1 else int(n))]
+    if group_of is None:
+        raise ValueError("data.subset_mode=window takes contiguous frames of sequences; this data has none, "
+                         "use data.subset_mode=random")
+    orders = window_orders(parts, group_of, split)
+    lengths = [len(o) for o in orders]
+    quotas = proportional_quotas(lengths, sum(lengths) if n is None or n == -1 else int(n))
+    return [Window(o, int(q)) for o, q in zip(orders, quotas, strict=True)]
+
+
+def subset_indices(windows: Sequence[Window]) -> np.ndarray:
+    """``(n,)`` int64: the subset without replacements, the first ``quota`` items of each window in turn."""
+    return np.concatenate([w.order[: w.quota] for w in windows]).astype(np.int64, copy=False)
