@@ -1,9 +1,10 @@
 """Fundamental-matrix pairs of real images: the data-module base shared by KITTI and FlyingThings3D.
 
 :class:`FundamentalDataModule` lists the candidate :class:`ViewPair` of each stage (a subclass reads them from
-disk), removes degenerate ones, takes the few-shot training subset (:meth:`~geo_transfer.data.base.PairDataModule.
-train_subset`), replaces pairs without usable correspondences and builds one
-:class:`~geo_transfer.data.fmatrix_dataset.FundamentalPairDataset` per stage (the items are described there).
+disk), removes degenerate ones, takes the few-shot training subset
+(:meth:`~geo_transfer.data.base.PairDataModule.train_subset`), replaces pairs without usable correspondences
+and builds one :class:`~geo_transfer.data.fmatrix_dataset.FundamentalPairDataset` per stage (the items are
+described there).
 """
 
 from __future__ import annotations
