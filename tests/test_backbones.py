@@ -8,6 +8,7 @@ shapes and parameter sums. Weight files go through the real library loaders.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import inspect
 import json
 import socket
@@ -556,23 +557,30 @@ def test_config_files_cover_the_registry():
 
 
 @pytest.mark.parametrize("name", list(BACKBONES))
-def test_config_file_matches_registry(name):
-    cfg = OmegaConf.load(CONF_BACKBONE / f"{name}.yaml")
+def test_config_file_holds_only_user_choices(name):
+    """A backbone YAML holds its name and the factory's knobs, never a registry fact (nothing to keep in sync)."""
+    raw = OmegaConf.to_container(OmegaConf.load(CONF_BACKBONE / f"{name}.yaml"))
     spec = BACKBONES[name]
-    assert cfg.name == name and cfg.family == spec.family
-    assert tuple(cfg.mean) == pytest.approx(spec.mean, abs=1e-9)
-    assert tuple(cfg.std) == pytest.approx(spec.std, abs=1e-9)
-    assert cfg.pretrained is (not name.startswith("tiny_"))
-    assert cfg.weights is None and cfg.freeze_blocks == 0 and cfg.frozen is False and cfg.img_size == 224
-    assert OmegaConf.to_container(cfg)["weights_dir"] == "${paths.weights_dir}"
+    registry_facts = {f.name for f in dataclasses.fields(BackboneSpec)} - {"img_size"}
+    assert not set(raw) & (registry_facts | {"params", "num_blocks", "out_channels"}), set(raw) & registry_facts
     factory_args = set(inspect.signature(create_backbone).parameters)
     clip_vit = spec.library == "open_clip" and spec.family == "vit"
     if not clip_vit:
         factory_args -= {"ln_post"}  # a CLIP-ViT-only choice
-    assert set(cfg.keys()) - {"family", "mean", "std"} == factory_args
-    assert cfg.freeze_stem is False  # the authors' freezing: embeddings stay trainable
+    assert set(raw) == factory_args
+    assert raw["name"] == name and raw["weights_dir"] == "${paths.weights_dir}"
+    assert raw["img_size"] is None  # the registry's input size, unless the user sets one
+    assert raw["pretrained"] is (not name.startswith("tiny_"))
+    assert raw["weights"] is None and raw["freeze_blocks"] == 0 and raw["frozen"] is False
+    assert raw["freeze_stem"] is False  # the authors' freezing: embeddings stay trainable
     if clip_vit:
-        assert cfg.ln_post is False  # the authors' tokens, before the final LayerNorm
+        assert raw["ln_post"] is False  # the authors' tokens, before the final LayerNorm
+
+
+def test_default_input_size_comes_from_the_registry():
+    assert bb.input_size("tiny_vit") == BACKBONES["tiny_vit"].img_size == 224
+    assert bb.input_size("tiny_vit", 160) == 160
+    assert create_backbone("tiny_resnet", pretrained=False).img_size == BACKBONES["tiny_resnet"].img_size
 
 
 # ---------------------------------------------------------------- paper backbones (slow)

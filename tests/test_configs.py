@@ -6,9 +6,12 @@ import pytest
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
+from geo_transfer.models.backbones import BACKBONES as REGISTRY
+
 from conftest import CONF_DIR, compose
 
 BACKBONES = sorted(p.stem for p in (CONF_DIR / "backbone").glob("*.yaml"))
+DATA = sorted(p.stem for p in (CONF_DIR / "data").glob("*.yaml"))
 EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
 
 
@@ -23,10 +26,29 @@ def test_compose_every_backbone_and_task(backbone, task, tmp_path):
     cfg = compose([f"backbone={backbone}", f"task={task}"], tmp_path)
     OmegaConf.resolve(cfg)  # every interpolation resolves
     assert cfg.backbone.name == backbone and cfg.task.name == task
-    assert cfg.data.mean == cfg.backbone.mean and cfg.data.std == cfg.backbone.std
     get_class(cfg.data._target_)  # the data module class exists
     expected_data = {"rigid": "imagenette", "fmatrix": "kitti"}[task]
     assert Path(cfg.data._target_.split(".")[-2]).name.startswith(expected_data)
+
+
+@pytest.mark.parametrize("data", DATA)
+@pytest.mark.parametrize("backbone", BACKBONES)
+def test_data_normalization_is_the_registry_entry(backbone, data, tmp_path):
+    """Every data config gets the backbone's mean/std from the registry, value for value."""
+    task = "fmatrix" if data in ("kitti", "flyingthings") else "rigid"
+    cfg = compose([f"backbone={backbone}", f"data={data}", f"task={task}"], tmp_path)
+    resolved = OmegaConf.to_container(cfg.data, resolve=True)
+    assert tuple(resolved["mean"]) == REGISTRY[backbone].mean and tuple(resolved["std"]) == REGISTRY[backbone].std
+
+
+def test_cross_domain_data_normalization_follows_the_source_network(tmp_path):
+    from geo_transfer.sweeps import adopt_source_model
+
+    source = OmegaConf.to_container(compose(["task=fmatrix", "backbone=clip_vitb32"], tmp_path), resolve=True)
+    cfg = compose(["experiment=cross_domain", "backbone=tiny_resnet", "init_ckpt=x.ckpt"], tmp_path)
+    assert tuple(cfg.data.mean) == REGISTRY["tiny_resnet"].mean != REGISTRY["clip_vitb32"].mean
+    adopt_source_model(cfg, source)
+    assert tuple(cfg.data.mean) == REGISTRY["clip_vitb32"].mean and tuple(cfg.data.std) == REGISTRY["clip_vitb32"].std
 
 
 def test_command_line_data_wins_over_the_task_default(tmp_path):

@@ -19,6 +19,7 @@ from torch.utils.data import Dataset
 
 from geo_transfer import sweeps
 from geo_transfer.data.base import PairDataModule, ShardSampler, TrainSampler, item_rng
+from geo_transfer.models.backbones import BACKBONES
 from geo_transfer.sweeps import (
     AtomicCheckpointIO,
     adopt_source_model,
@@ -228,7 +229,7 @@ def test_experiment_grid_and_job_directories(name):
 def test_experiment_job_config_resolves(name, tmp_path):
     cfg = compose([f"experiment={name}"], tmp_path)
     OmegaConf.resolve(cfg)  # every interpolation of the job's config resolves
-    assert cfg.data.mean == cfg.backbone.mean and cfg.budget.mode in ("steps", "epochs")
+    assert tuple(cfg.data.mean) == BACKBONES[cfg.backbone.name].mean and cfg.budget.mode in ("steps", "epochs")
 
 
 def test_kitti_grid_backbone_choice_and_flyingthings_inherit(tmp_path):
@@ -273,7 +274,7 @@ def test_cross_domain_adopts_the_source_network(tmp_path):
     cfg = compose(["experiment=cross_domain", "backbone=tiny_resnet", "backbone.freeze_blocks=2", "init_ckpt=x.ckpt"],
                   tmp_path)
     assert adopt_source_model(cfg, source) == "kitti"
-    assert cfg.source == "kitti" and cfg.backbone.name == "tiny_vit" and cfg.backbone.family == "vit"
+    assert cfg.source == "kitti" and cfg.backbone.name == "tiny_vit"
     assert cfg.backbone.pretrained is False and cfg.backbone.freeze_blocks == 2  # freezing stays the target's
     assert cfg.encoder.features == "spatial" and list(cfg.task.head.hidden) == [64, 32]
     rigid = OmegaConf.to_container(compose(["experiment=rigid_grid"], tmp_path), resolve=True)

@@ -1,6 +1,6 @@
-# CLIP ViT-B/16 image tower (Radford et al., 2021), OpenAI weights; open_clip `ViT-B-16-quickgelu`. 86.5M parameters.
+# CLIP ViT-B/16 image tower (Radford et al., 2021), OpenAI weights.
+# Model id, family, normalization, parameters: the registry (BACKBONES, geo_transfer/models/backbones.py).
 name: clip_vitb16
-family: vit
 pretrained: true
 weights: null            # a local weight file; null = ${paths.weights_dir}/<name>.safetensors
 weights_dir: ${paths.weights_dir}
@@ -8,6 +8,4 @@ freeze_blocks: 0         # freeze the first k blocks (ViT) / stages (CNN); 0 = t
 freeze_stem: false       # authors: patch/position embeddings and pre-LN stay trainable | true: frozen with the k blocks
 ln_post: false           # authors (HF CLIPVisionModel.last_hidden_state): tokens before the final LayerNorm | true: after
 frozen: false            # freeze the whole backbone
-img_size: 224
-mean: [0.48145466, 0.4578275, 0.40821073]   # input normalization (the data pipeline applies it)
-std: [0.26862954, 0.26130258, 0.27577711]
+img_size: null           # input side in pixels; null = the registry's (224, the paper's); a ViT also runs at e.g. 384

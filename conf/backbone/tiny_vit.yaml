@@ -1,12 +1,10 @@
-# Tiny test ViT (6 blocks, width 64); timm `test_vit`. For tests and demos only: random init by default.
+# Tiny test ViT (timm `test_vit`). For tests and demos only: random init by default.
+# Model id, family, normalization, parameters: the registry (BACKBONES, geo_transfer/models/backbones.py).
 name: tiny_vit
-family: vit
 pretrained: false
 weights: null            # a local weight file; null = ${paths.weights_dir}/<name>.safetensors
 weights_dir: ${paths.weights_dir}
 freeze_blocks: 0         # freeze the first k blocks (ViT) / stages (CNN); 0 = train all
 freeze_stem: false       # authors: patch/position embeddings and pre-LN stay trainable | true: frozen with the k blocks
 frozen: false            # freeze the whole backbone
-img_size: 224
-mean: [0.5, 0.5, 0.5]   # input normalization (the data pipeline applies it)
-std: [0.5, 0.5, 0.5]
+img_size: null           # input side in pixels; null = the registry's (224, the paper's); a ViT also runs at e.g. 384

@@ -85,6 +85,9 @@ class BackboneSpec:
         source: where ``download`` fetches the weights from (for messages and ``list``).
         pretrained_tag: open_clip pretrained tag (``"openai"``); None for timm, whose tag is in ``model_id``.
         description: one line for ``list`` and error messages.
+        img_size: side in pixels of the square input the backbone runs at unless ``backbone.img_size`` says
+            otherwise: the paper's 224 for every backbone (whatever the native size: 288 for RN50x4, 384 for
+            EfficientNetV2-M).
     """
 
     library: str
@@ -97,6 +100,7 @@ class BackboneSpec:
     source: str
     pretrained_tag: str | None = None
     description: str = ""
+    img_size: int = 224
 
 
 def _timm_spec(name: str, model_id: str, family: str, mean: Triple, std: Triple,
@@ -214,6 +218,19 @@ def _get_spec(name: str) -> BackboneSpec:
     if name not in BACKBONES:
         raise ValueError(f"unknown backbone {name!r}; expected one of: {', '.join(BACKBONES)}")
     return BACKBONES[name]
+
+
+def normalization(name: str) -> dict[str, list[float]]:
+    """``{"mean": [r, g, b], "std": [r, g, b]}``: the input normalization of backbone ``name`` (images in
+    [0, 1]), which the data pipeline applies. The data configs read it through ``${backbone_norm:...}``."""
+    spec = _get_spec(name)
+    return {"mean": list(spec.mean), "std": list(spec.std)}
+
+
+def input_size(name: str, img_size: int | None = None) -> int:
+    """Side in pixels of the square input backbone ``name`` is built for: ``img_size`` (``backbone.img_size``)
+    when given, else the registry's default."""
+    return int(img_size) if img_size is not None else _get_spec(name).img_size
 
 
 def _count(params) -> int:
@@ -757,7 +774,7 @@ def _resolve_weights(name: str, weights: str | os.PathLike | None, weights_dir: 
 
 def create_backbone(name: str, *, pretrained: bool = True, weights: str | os.PathLike | None = None,
                     weights_dir: str | os.PathLike = "weights", freeze_blocks: int = 0, frozen: bool = False,
-                    img_size: int = 224, freeze_stem: bool = False, ln_post: bool = False) -> Backbone:
+                    img_size: int | None = None, freeze_stem: bool = False, ln_post: bool = False) -> Backbone:
     """Build a registered backbone.
 
     Args:
@@ -776,6 +793,7 @@ def create_backbone(name: str, *, pretrained: bool = True, weights: str | os.Pat
         ln_post: CLIP ViTs only: take the tokens after the final LayerNorm ``ln_post``; False (the authors') takes
             them before it.
         img_size: side in pixels of the square input; a multiple of the network stride (patch size or 32).
+            None: the registry's :attr:`BackboneSpec.img_size` (224).
 
     Raises:
         ValueError: unknown name, ``weights`` given with ``pretrained=False``, ``freeze_blocks`` out of range,
@@ -783,6 +801,7 @@ def create_backbone(name: str, *, pretrained: bool = True, weights: str | os.Pat
         WeightsNotFoundError: ``pretrained=True`` and the weight file is missing and cannot be downloaded.
     """
     spec = _get_spec(name)
+    img_size = input_size(name, img_size)
     if ln_post and (spec.library == "timm" or spec.family != "vit"):
         raise ValueError(f"backbone.ln_post=true applies to CLIP ViTs only; {name!r} is not one (set ln_post=false)")
     if not pretrained and weights is not None:
