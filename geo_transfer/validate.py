@@ -48,13 +48,16 @@ def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bo
     Raises:
         ConfigError: a range that data and task disagree on, an added key that nothing reads,
             a non-integer ``data.n``, a learning rate that is not a positive number, a data set
-            that does not provide the task's pairs, or a training length of zero.
+            that does not provide the task's pairs, a crop size that is not the backbone's input
+            size, or a training length of zero.
         DataError: the run or cache directory cannot be written.
     """
     check_added_keys(cfg, overrides)
     check_ranges(cfg)
     check_numbers(cfg)
     check_task_data(cfg)
+    if training or cfg.get("ckpt_path"):  # a network is built (not for baseline=... evaluations)
+        check_input_size(cfg)
     if training:
         check_training_length(cfg)
     check_writable(cfg)
@@ -65,10 +68,14 @@ def check_ranges(cfg: DictConfig) -> None:
     data, task = cfg.get("data") or {}, cfg.get("task") or {}
     for key in SHARED_RANGES:
         if key in data and key in task and data[key] is not None and float(data[key]) != float(task[key]):
+            if cfg.get("ckpt_path"):  # evaluate.py: the task, and so its range, is the checkpoint's
+                fix = (f"the task comes from ckpt_path={cfg.ckpt_path}, whose network was trained for "
+                       f"task.{key}={task[key]}: drop data.{key}")
+            else:
+                fix = f"set task.{key}={data[key]} instead (the data configs follow the task's value)"
             raise ConfigError(
                 f"data.{key}={data[key]} disagrees with task.{key}={task[key]}: pairs would be drawn from one range "
-                f"and targets and metrics scaled by the other; set task.{key}={data[key]} instead (the data "
-                f"configs follow the task's value)")
+                f"and targets and metrics scaled by the other; {fix}")
 
 
 def check_added_keys(cfg: DictConfig, overrides: Sequence[str]) -> None:
@@ -176,6 +183,26 @@ def check_task_data(cfg: DictConfig) -> None:
     name = getattr(get_class(target), "name", target)
     raise ConfigError(f"task={task} cannot use data={name}: it makes {' and '.join(tasks)} pairs only"
                       + (f"; use {', '.join(fits)}" if fits else ""))
+
+
+def check_input_size(cfg: DictConfig) -> None:
+    """``data.crop_size`` (the side of the images a data module hands the network) must be the backbone's
+    input size (``backbone.img_size``, null: the registry's), or the run would fail at its first forward pass."""
+    data, backbone = cfg.get("data") or {}, cfg.get("backbone") or {}
+    name, crop = backbone.get("name"), data.get("crop_size")
+    if name is None or crop is None:
+        return
+    from geo_transfer.models.backbones import BACKBONES, input_size
+
+    if name not in BACKBONES:
+        return  # the factory names the choices
+    size = input_size(name, backbone.get("img_size"))
+    if crop != size:
+        where = (f"backbone.img_size={backbone.img_size}" if backbone.get("img_size") is not None
+                 else "backbone.img_size=null: the registry's")
+        raise ConfigError(
+            f"data.crop_size={crop} is not the input size {size} of backbone={name} ({where}); set "
+            f"data.crop_size={size}, or backbone.img_size={crop} to run the backbone at that size")
 
 
 def check_training_length(cfg: DictConfig) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import WeightsNotFoundError
 from geo_transfer.training import train
 
@@ -383,3 +384,41 @@ def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path
     stray.write_bytes(b"trunc")
     plan = sweeps.prepare_run(run, run / "checkpoints", resume=True)
     assert plan.resume_from == run / "checkpoints" / "last.ckpt" and not stray.exists()
+
+
+# --- bad compositions: train.py in a subprocess exits 2 with one line, before any data is read -------------------
+
+@pytest.mark.parametrize("task, override, pattern", [
+    ("rigid", "data.crop_size=192",
+     r"data\.crop_size=192 is not the input size 224 of backbone=tiny_resnet .*set data\.crop_size=224"),
+    ("rigid", "data.max_angle_deg=45", r"data\.max_angle_deg=45 disagrees with task\.max_angle_deg=30.*set task\."),
+    ("fmatrix", None, r"task=fmatrix cannot use data=imagenette: it makes rigid pairs only"),
+    ("rigid", "+optim.backbone_lrr=0.5",
+     r"\+optim\.backbone_lrr=0\.5 adds a key that nothing reads \(did you mean optim\.backbone_lr\?\)"),
+], ids=["crop_size", "ranges", "task_data", "added_key_typo"])
+def test_bad_composition_exits_2_before_any_data_is_read(tmp_path, task, override, pattern):
+    # data.root does not exist: a run that got as far as reading data would fail on that instead.
+    nowhere = tmp_path / "nowhere"
+    r = _cli([f"task={task}", "data=imagenette", *FAST_COMMON, f"data.root={nowhere}", *([override] if override else [])],
+             tmp_path)
+    _refused((r.returncode, r.stderr), pattern, tmp_path / "run")
+    assert "does not exist" not in r.stderr and not nowhere.exists()
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())  # no image decoded
+
+
+def test_backbone_input_size_is_a_knob_the_crop_follows(tmp_path):
+    from geo_transfer import validate
+
+    cfg = compose([*FAST_RIGID, "backbone=tiny_vit", "backbone.img_size=160", "data.crop_size=160"], tmp_path)
+    validate.check_input_size(cfg)  # a ViT at another size, with the crop to match
+    cfg = compose([*FAST_RIGID, "backbone=tiny_vit", "backbone.img_size=160"], tmp_path)
+    with pytest.raises(ConfigError, match=r"data\.crop_size=224 is not the input size 160 .*backbone\.img_size=160\)"):
+        validate.check_input_size(cfg)
+
+
+def test_evaluate_refuses_a_data_range_the_checkpoint_was_not_trained_for(trained, tmp_path, monkeypatch, capsys):
+    best = trained / "checkpoints" / "best.ckpt"
+    run = tmp_path / "eval"
+    _refused(_main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.max_angle_deg=45"], run,
+                   monkeypatch, capsys),
+             r"data\.max_angle_deg=45 disagrees with task\.max_angle_deg=30.*task comes from ckpt_path=.*drop data\.", run)
