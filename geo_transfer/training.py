@@ -27,6 +27,7 @@ from geo_transfer.checkpoints import CONFIG_KEY, REQUESTED_KEY, load_checkpoint
 from geo_transfer.errors import GeoTransferError
 from geo_transfer.models.backbones import weights_record
 from geo_transfer.models.module import GeoTransferModule
+from geo_transfer.tensorboard import ValPanels
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +204,7 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
              f"{counts['trainable']:,}", f"{counts['total']:,}")
 
     loggers = _instantiate_all(cfg.get("logger"))
-    callbacks = [*_instantiate_all(cfg.get("callbacks")), ConfigInCheckpoint(cfg, requested)]
+    callbacks = [*_instantiate_all(cfg.get("callbacks")), ConfigInCheckpoint(cfg, requested), ValPanels()]
     if not loggers:  # nothing to monitor learning rates into
         callbacks = [c for c in callbacks if not isinstance(c, L.pytorch.callbacks.LearningRateMonitor)]
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False,

@@ -35,7 +35,8 @@ class GeoTransferModule(L.LightningModule):
         optim: ``lr`` (paper: 1e-4), ``backbone_lr`` (``None`` = ``lr``), ``weight_decay``.
         finetune: what trains: ``full`` (all that the backbone config leaves unfrozen), ``head_conv``
             (the encoder's convolutions and the head), ``head`` (the head only).
-        panel_pairs: val pairs drawn in the TensorBoard image panel (0 disables it).
+        panel_pairs: val pairs drawn in the TensorBoard image panel by :class:`geo_transfer.tensorboard.ValPanels`
+            (0 disables it).
         compile: ``torch.compile`` the backbone in place (parameter names, so checkpoints, unchanged).
             (CNN backbones already run channels-last: see :class:`PairEncoder`.)
     """
@@ -129,10 +130,9 @@ class GeoTransferModule(L.LightningModule):
             self.log(f"{stage}/{name}", m, prog_bar=stage == "val" and name == self.task.metric_names[0])
         return pred
 
-    def validation_step(self, batch: dict, batch_idx: int) -> None:
-        pred = self._eval_step(batch, "val", self.val_metrics)
-        if batch_idx == 0 and self.panel_pairs > 0:
-            self._log_panel(batch, pred)
+    def validation_step(self, batch: dict, batch_idx: int) -> Tensor:
+        # The prediction goes to the callbacks: geo_transfer.tensorboard.ValPanels draws the first batch.
+        return self._eval_step(batch, "val", self.val_metrics)
 
     def on_validation_epoch_end(self) -> None:
         if self.trainer.sanity_checking or self.global_rank != 0:
@@ -143,14 +143,6 @@ class GeoTransferModule(L.LightningModule):
 
     def test_step(self, batch: dict, batch_idx: int) -> None:
         self._eval_step(batch, "test", self.test_metrics)
-
-    def _log_panel(self, batch: dict, pred: Tensor) -> None:
-        experiment = getattr(self.logger, "experiment", None)
-        if self.global_rank != 0 or not hasattr(experiment, "add_image"):
-            return
-        b = self.backbone
-        img = self.task.panel(batch, pred, b.mean, b.std, self.panel_pairs)
-        experiment.add_image("val/pairs (green: true, red: predicted)", img, self.global_step, dataformats="HWC")
 
     def configure_optimizers(self) -> Any:
         lr = float(self.optim_cfg.get("lr", 1e-4))

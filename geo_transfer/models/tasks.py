@@ -1,4 +1,5 @@
-"""The two regression tasks: what the head predicts, its loss, its metrics and its image panel.
+"""The two regression tasks: what the head predicts, its loss and its metrics (the TensorBoard panels that
+draw them are in :mod:`geo_transfer.tensorboard`).
 
 A task turns a batch into the quantities its metrics read, for the model and for any baseline
 predictor alike, so every number in ``metrics.json`` is computed by the same code path.
@@ -6,15 +7,10 @@ predictor alike, so every number in ``metrics.json`` is computed by the same cod
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
-import cv2
-import numpy as np
 import torch
 from torch import Tensor, nn
 
-from geo_transfer.data.images import to_uint8
-from geo_transfer.geometry.rigid import denormalize_rigid, image_center, rigid_matrix
+from geo_transfer.geometry.rigid import denormalize_rigid
 from geo_transfer.metrics import (
     POSE_METRIC_KEYS,
     SED,
@@ -29,8 +25,6 @@ from geo_transfer.metrics import (
 )
 from geo_transfer.models.heads import FundamentalHead, RigidHead
 from geo_transfer.models.losses import fundamental_loss, rigid_loss
-
-TRUE_COLOR, PRED_COLOR = (0, 220, 0), (255, 40, 40)
 
 
 class RigidTask:
@@ -65,25 +59,6 @@ class RigidTask:
     def zero_prediction(self, batch: dict) -> Tensor:
         """The zero-transform baseline: no rotation, no shift."""
         return torch.zeros_like(batch["target"])
-
-    def panel(self, batch: dict, pred: Tensor, mean: Sequence[float], std: Sequence[float], k: int) -> np.ndarray:
-        """``(H, W, 3)`` uint8: for ``k`` pairs, image 1 beside image 2 with the frame of image 1
-        mapped by the true (green) and the predicted (red) transform."""
-        rows = []
-        size = batch["img1"].shape[-1]
-        c = image_center(size)
-        corners = torch.tensor([[0, 0, 1], [size - 1, 0, 1], [size - 1, size - 1, 1], [0, size - 1, 1]],
-                               dtype=torch.float64).T
-        pa, ps = denormalize_rigid(pred.detach().double().cpu(), self.max_angle_deg, self.max_shift_px)
-        for i in range(min(k, len(pred))):
-            a = to_uint8(batch["img1"][i].float(), mean, std)
-            b = np.ascontiguousarray(to_uint8(batch["img2"][i].float(), mean, std))
-            for ang, sh, color in ((batch["angle_deg"][i].double().cpu(), batch["shift_px"][i].double().cpu(), TRUE_COLOR),
-                                   (pa[i], ps[i], PRED_COLOR)):
-                q = (rigid_matrix(ang, sh, c) @ corners)[:2].T.round().int().numpy()
-                cv2.polylines(b, [q.reshape(-1, 1, 2)], True, color, 2, cv2.LINE_AA)
-            rows.append(np.concatenate([a, b], axis=1))
-        return np.concatenate(rows, axis=0)
 
 
 class FundamentalTask:
@@ -120,28 +95,6 @@ class FundamentalTask:
                 m.update(pred, batch["pts1"], batch["pts2"], batch["pts_mask"])
         if "rot_err_deg" in metrics and "K1" in batch:
             update_pose_metrics(metrics, pred, batch)
-
-    def panel(self, batch: dict, pred: Tensor, mean: Sequence[float], std: Sequence[float], k: int) -> np.ndarray:
-        """``(H, W, 3)`` uint8: for ``k`` pairs, a few points on image 1 and their epipolar lines in
-        image 2 under the true (green) and the predicted (red) F."""
-        rows = []
-        for i in range(min(k, len(pred))):
-            a = np.ascontiguousarray(to_uint8(batch["img1"][i].float(), mean, std))
-            b = np.ascontiguousarray(to_uint8(batch["img2"][i].float(), mean, std))
-            pts = batch["pts1"][i][batch["pts_mask"][i]].double().cpu()[:: max(1, int(batch["pts_mask"][i].sum()) // 8)][:8]
-            w = b.shape[1]
-            for F, color in ((batch["F"][i].double().cpu(), TRUE_COLOR), (pred[i].detach().double().cpu(), PRED_COLOR)):
-                lines = (F @ torch.cat([pts, torch.ones(len(pts), 1, dtype=pts.dtype)], 1).T).T
-                for la, lb, lc in lines.tolist():
-                    if abs(lb) < 1e-12:
-                        continue
-                    y0, y1 = -lc / lb, -(la * (w - 1) + lc) / lb
-                    if abs(y0) < 1e5 and abs(y1) < 1e5:
-                        cv2.line(b, (0, round(y0)), (w - 1, round(y1)), color, 1, cv2.LINE_AA)
-            for x, y in pts.tolist():
-                cv2.circle(a, (round(x), round(y)), 3, (255, 220, 0), -1, cv2.LINE_AA)
-            rows.append(np.concatenate([a, b], axis=1))
-        return np.concatenate(rows, axis=0)
 
 
 def pooled_metrics() -> dict[str, nn.Module]:
