@@ -79,7 +79,8 @@ def test_fmatrix_run_on_planar_scenes_reports_the_f_baselines(tmp_path):
 
     events = EventAccumulator(str(tmp_path / "run" / "tb"))
     events.Reload()
-    assert {"train/sed", "val/sed"} <= set(events.Tags()["scalars"])
+    assert {"train/sed_loss", "val/sed"} <= set(events.Tags()["scalars"])
+    assert "train/sed" not in events.Tags()["scalars"]  # the loss term is not named like the per-pair metric
     assert any(t.startswith("val/pairs") for t in events.Tags()["images"])  # epipolar lines, true vs predicted
 
 

@@ -45,7 +45,9 @@ def fundamental_loss(
         delta: Huber threshold.
 
     Returns:
-        ``{"loss", "mse", "huber", "sed"}`` scalars; SED is in squared pixels.
+        ``{"loss", "mse", "huber", "sed_loss"}`` scalars. ``sed_loss`` (logged ``train/sed_loss``) is the SED term
+        before its weight, in squared pixels, averaged over all valid points of the batch; the metric ``val/sed``
+        averages per pair first, so the two differ when pairs have different numbers of points.
     """
     mse = F.mse_loss(F_pred, F_true)
     huber = F.huber_loss(F_pred, F_true, delta=delta)
@@ -54,4 +56,4 @@ def fundamental_loss(
     valid = mask[..., None]
     err = symmetric_epipolar_error(F_pred, torch.where(valid, pts1, 0.0), torch.where(valid, pts2, 0.0))
     sed = torch.where(mask, err, torch.zeros_like(err)).sum() / mask.sum().clamp_min(1)
-    return {"loss": mse + alpha * huber + beta * sed, "mse": mse, "huber": huber, "sed": sed}
+    return {"loss": mse + alpha * huber + beta * sed, "mse": mse, "huber": huber, "sed_loss": sed}
