@@ -5,18 +5,17 @@ from omegaconf import ListConfig, OmegaConf
 __version__ = "0.1.0"
 
 
-def _backbone_norm(name: str, key: str) -> ListConfig:
-    """``${backbone_norm:<backbone name>,mean|std}``: the input normalization of a backbone, from the registry
-    (:func:`geo_transfer.models.backbones.normalization`), so the data configs never restate it."""
-    from geo_transfer.models.backbones import normalization
+def _backbone_spec(name: str, key: str) -> ListConfig | int:
+    """``${backbone_spec:<backbone name>,mean|std|img_size}``: a backbone fact from the registry
+    (:func:`geo_transfer.models.backbones.spec_value`), so the configs never restate it."""
+    from geo_transfer.models.backbones import spec_value
 
-    norm = normalization(str(name))
-    if key not in norm:
-        raise ValueError(f"${{backbone_norm:{name},{key}}}: the second argument must be mean or std")
-    return ListConfig(norm[key])  # a config node, not a list: OmegaConf.resolve() replaces the node in place
+    value = spec_value(str(name), str(key))
+    # A list becomes a config node, not a plain list: OmegaConf.resolve() replaces the node in place.
+    return ListConfig(value) if isinstance(value, list) else value
 
 
 # Registered when any part of the package is imported, so every config composed by train.py, evaluate.py,
-# the tests or a notebook resolves ``data.mean`` / ``data.std`` the same way.
-if not OmegaConf.has_resolver("backbone_norm"):
-    OmegaConf.register_new_resolver("backbone_norm", _backbone_norm)
+# the tests or a notebook resolves ``data.mean`` / ``data.std`` / ``backbone.img_size`` the same way.
+if not OmegaConf.has_resolver("backbone_spec"):
+    OmegaConf.register_new_resolver("backbone_spec", _backbone_spec)

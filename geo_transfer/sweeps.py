@@ -70,6 +70,9 @@ NOT_IN_RESULT = (
     "trainer.log_every_n_steps",
     "trainer.enable_model_summary",
     "panel_pairs",
+    "backbone.family",              # registry facts that records written before the registry was their
+    "backbone.mean",                # one source still hold under backbone; they follow from backbone.name
+    "backbone.std",
 )
 #: Trainer keys that :func:`apply_budget` derives from ``budget`` when ``budget.mode=epochs``.
 BUDGET_DERIVED = ("trainer.max_epochs", "trainer.max_steps", "trainer.check_val_every_n_epoch",

@@ -187,7 +187,8 @@ def check_task_data(cfg: DictConfig) -> None:
 
 def check_input_size(cfg: DictConfig) -> None:
     """``data.crop_size`` (the side of the images a data module hands the network) must be the backbone's
-    input size (``backbone.img_size``, null: the registry's), or the run would fail at its first forward pass."""
+    input size (``backbone.img_size``, the registry's by default), or the run would fail at its first forward
+    pass."""
     data, backbone = cfg.get("data") or {}, cfg.get("backbone") or {}
     name, crop = backbone.get("name"), data.get("crop_size")
     if name is None or crop is None:
@@ -198,10 +199,8 @@ def check_input_size(cfg: DictConfig) -> None:
         return  # the factory names the choices
     size = input_size(name, backbone.get("img_size"))
     if crop != size:
-        where = (f"backbone.img_size={backbone.img_size}" if backbone.get("img_size") is not None
-                 else "backbone.img_size=null: the registry's")
         raise ConfigError(
-            f"data.crop_size={crop} is not the input size {size} of backbone={name} ({where}); set "
+            f"data.crop_size={crop} is not the input size {size} of backbone={name} (backbone.img_size); set "
             f"data.crop_size={size}, or backbone.img_size={crop} to run the backbone at that size")
 
 

@@ -569,7 +569,7 @@ def test_config_file_holds_only_user_choices(name):
         factory_args -= {"ln_post"}  # a CLIP-ViT-only choice
     assert set(raw) == factory_args
     assert raw["name"] == name and raw["weights_dir"] == "${paths.weights_dir}"
-    assert raw["img_size"] is None  # the registry's input size, unless the user sets one
+    assert raw["img_size"] == "${backbone_spec:${backbone.name},img_size}"  # the registry's, unless the user sets one
     assert raw["pretrained"] is (not name.startswith("tiny_"))
     assert raw["weights"] is None and raw["freeze_blocks"] == 0 and raw["frozen"] is False
     assert raw["freeze_stem"] is False  # the authors' freezing: embeddings stay trainable
@@ -581,6 +581,10 @@ def test_default_input_size_comes_from_the_registry():
     assert bb.input_size("tiny_vit") == BACKBONES["tiny_vit"].img_size == 224
     assert bb.input_size("tiny_vit", 160) == 160
     assert create_backbone("tiny_resnet", pretrained=False).img_size == BACKBONES["tiny_resnet"].img_size
+    cfg = OmegaConf.create({"backbone": OmegaConf.load(CONF_BACKBONE / "clip_rn50x4.yaml"), "paths": {"weights_dir": "w"}})
+    assert cfg.backbone.img_size == 224 != open_clip.get_model_config("RN50x4-quickgelu")["vision_cfg"]["image_size"]
+    with pytest.raises(ValueError, match="must be one of mean, std, img_size"):
+        bb.spec_value("tiny_vit", "paper_params")
 
 
 # ---------------------------------------------------------------- paper backbones (slow)

@@ -412,7 +412,7 @@ def test_backbone_input_size_is_a_knob_the_crop_follows(tmp_path):
     cfg = compose([*FAST_RIGID, "backbone=tiny_vit", "backbone.img_size=160", "data.crop_size=160"], tmp_path)
     validate.check_input_size(cfg)  # a ViT at another size, with the crop to match
     cfg = compose([*FAST_RIGID, "backbone=tiny_vit", "backbone.img_size=160"], tmp_path)
-    with pytest.raises(ConfigError, match=r"data\.crop_size=224 is not the input size 160 .*backbone\.img_size=160\)"):
+    with pytest.raises(ConfigError, match=r"data\.crop_size=224 is not the input size 160 of backbone=tiny_vit .*or backbone\.img_size=224"):
         validate.check_input_size(cfg)
 
 

@@ -51,6 +51,19 @@ def test_cross_domain_data_normalization_follows_the_source_network(tmp_path):
     assert tuple(cfg.data.mean) == REGISTRY["clip_vitb32"].mean and tuple(cfg.data.std) == REGISTRY["clip_vitb32"].std
 
 
+def test_records_that_still_hold_registry_facts_match_the_same_config(tmp_path):
+    """A run directory recorded when the backbone YAMLs restated the registry is the same config, not another."""
+    from geo_transfer.sweeps import config_differences
+
+    new = OmegaConf.to_container(compose(["backbone=clip_vitb32"], tmp_path), resolve=True)
+    spec = REGISTRY["clip_vitb32"]
+    old = {**new, "backbone": {**new["backbone"], "family": spec.family, "mean": list(spec.mean), "std": list(spec.std),
+                               "img_size": 224}}
+    assert config_differences(old, new) == []
+    assert config_differences({**old, "backbone": {**old["backbone"], "img_size": 384}}, new) == [
+        "backbone.img_size: 384 -> 224"]
+
+
 def test_command_line_data_wins_over_the_task_default(tmp_path):
     cfg = compose(["task=fmatrix", "data=sample"], tmp_path)
     assert cfg.data._target_.endswith("SampleDataModule") and cfg.data.task == "fmatrix"

@@ -7,4 +7,4 @@ weights_dir: ${paths.weights_dir}
 freeze_blocks: 0         # freeze the first k blocks (ViT) / stages (CNN); 0 = train all
 freeze_stem: false       # authors: patch/position embeddings and pre-LN stay trainable | true: frozen with the k blocks
 frozen: false            # freeze the whole backbone
-img_size: null           # input side in pixels; null = the registry's (224, the paper's); a ViT also runs at e.g. 384
+img_size: ${backbone_spec:${backbone.name},img_size}   # input side, px: the registry's (the paper's 224); a ViT also runs at e.g. 384

@@ -25,6 +25,6 @@ num_workers: 4
 pin_memory: true
 image_size: 256            # resize to 256x256, then crop 224x224 (paper)
 crop_size: 224
-mean: ${backbone_norm:${backbone.name},mean}   # the backbone's input normalization, from the registry
-std: ${backbone_norm:${backbone.name},std}     # (BACKBONES in geo_transfer/models/backbones.py)
+mean: ${backbone_spec:${backbone.name},mean}   # the backbone's input normalization, from the registry
+std: ${backbone_spec:${backbone.name},std}     # (BACKBONES in geo_transfer/models/backbones.py)
 cache_dir: ${paths.cache_dir}

@@ -30,6 +30,6 @@ num_workers: 2
 pin_memory: null        # null: pinned when a GPU is present
 image_size: 256
 crop_size: 224
-mean: ${backbone_norm:${backbone.name},mean}   # the backbone's input normalization, from the registry
-std: ${backbone_norm:${backbone.name},std}     # (BACKBONES in geo_transfer/models/backbones.py)
+mean: ${backbone_spec:${backbone.name},mean}   # the backbone's input normalization, from the registry
+std: ${backbone_spec:${backbone.name},std}     # (BACKBONES in geo_transfer/models/backbones.py)
 cache_dir: ${paths.cache_dir}

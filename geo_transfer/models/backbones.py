@@ -220,11 +220,19 @@ def _get_spec(name: str) -> BackboneSpec:
     return BACKBONES[name]
 
 
-def normalization(name: str) -> dict[str, list[float]]:
-    """``{"mean": [r, g, b], "std": [r, g, b]}``: the input normalization of backbone ``name`` (images in
-    [0, 1]), which the data pipeline applies. The data configs read it through ``${backbone_norm:...}``."""
-    spec = _get_spec(name)
-    return {"mean": list(spec.mean), "std": list(spec.std)}
+#: The registry facts that configs read, as ``${backbone_spec:<name>,<key>}`` (``data.mean``, ``data.std``,
+#: ``backbone.img_size``): resolved at composition, so a run's stored config holds the values it ran with.
+CONFIG_FACTS = ("mean", "std", "img_size")
+
+
+def spec_value(name: str, key: str) -> list[float] | int:
+    """The registry fact ``key`` (one of :data:`CONFIG_FACTS`) of backbone ``name``: ``mean`` / ``std`` as
+    ``[r, g, b]`` (images in [0, 1]), ``img_size`` in pixels."""
+    if key not in CONFIG_FACTS:
+        raise ValueError(f"${{backbone_spec:{name},{key}}}: the second argument must be one of "
+                         f"{', '.join(CONFIG_FACTS)}")
+    value = getattr(_get_spec(name), key)
+    return list(value) if isinstance(value, tuple) else value
 
 
 def input_size(name: str, img_size: int | None = None) -> int:
