@@ -1,18 +1,22 @@
-"""Reading checkpoints written by ``train.py``, with one clear error for every way a file can be unusable.
+"""Writing checkpoints atomically, and reading those written by ``train.py`` with one clear error for every way a
+file can be unusable.
 
 A checkpoint carries two configs: ``geo_transfer_config``, the resolved config the network was built
 from (what :func:`geo_transfer.training.evaluate` rebuilds), and ``geo_transfer_requested_config``, the
 config as composed from the command line before the run adapted it (budget, cross-domain source), which
-resuming compares with the new command line (:func:`geo_transfer.sweeps.config_differences`).
+resuming compares with the new command line (:func:`geo_transfer.runs.config_differences`).
 """
 
 from __future__ import annotations
 
+import os
 import pickle
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import torch
+from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from geo_transfer.errors import CheckpointError
 
@@ -55,3 +59,22 @@ def load_checkpoint(path: str | Path, key: str = "ckpt_path") -> dict:
     if not isinstance(ckpt, dict) or CONFIG_KEY not in ckpt or "state_dict" not in ckpt:
         raise CheckpointError(f"{key}={path} carries no {CONFIG_KEY!r}: it was not written by geo_transfer's train.py")
     return ckpt
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint writer, through a temporary file and ``os.replace``.
+
+    A job killed while writing ``last.ckpt`` (SIGKILL, a node failure, a SLURM time limit) then keeps
+    the previous, complete file instead of a truncated one it could not resume from. A temporary file
+    that a killed process left behind is removed by :func:`geo_transfer.runs.prepare_run`.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            super().save_checkpoint(checkpoint, tmp, storage_options)
+            os.replace(tmp, path)
+        except BaseException:  # a failed or interrupted write leaves no temporary file behind
+            tmp.unlink(missing_ok=True)
+            raise

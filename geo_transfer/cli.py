@@ -10,17 +10,23 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, open_dict
 
+from geo_transfer.errors import GeoTransferError
+from geo_transfer.runs import METRICS_FILE, is_global_zero
+
 log = logging.getLogger("geo_transfer")
 
-# Errors that describe bad input (a path, a value, a file line): shown as one clear message.
-USER_ERRORS = (ValueError, FileNotFoundError, KeyError)
+#: Errors that describe bad input (a path, a value, a file line): shown as one clear message. Only the
+#: project's own type: any other exception (a ``KeyError``, a ``TypeError``) is a bug and keeps its traceback.
+USER_ERRORS = (GeoTransferError,)
 
 
 def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
     """Run ``fn(cfg)`` inside a Hydra job, with the run directory as ``paths.output_dir``.
 
-    A single run that fails on bad input prints the message and exits with status 2. In a
-    multirun, a failed job has written its ``failed.json`` and the sweep goes on with the others.
+    A single run that fails on bad input (:class:`geo_transfer.errors.GeoTransferError`) prints the
+    message and exits with status 2; any other exception is a bug: it propagates with its traceback
+    (exit status 1). In a multirun, a failed job has written its ``failed.json`` and the sweep goes on
+    with the others.
     Returns the first test metric (for Hydra sweepers).
     """
     from hydra.core.hydra_config import HydraConfig
@@ -37,8 +43,7 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
         if multirun:
             log.error("job %s failed: %s", hc.job.num, e)
             return None
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-        print(f"error: {msg}", file=sys.stderr)
+        print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     except Exception:
         if multirun:
@@ -46,8 +51,6 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
             return None
         raise
     _restore_finished_record()
-    from geo_transfer.sweeps import is_global_zero
-
     if not multirun and is_global_zero():
         print(summary(metrics))
     test = metrics.get("test", {})
@@ -56,8 +59,8 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
 
 def summary(metrics: dict) -> str:
     """A short table of the test metrics beside every baseline, and where the outputs are."""
-    test = {k: v for k, v in metrics.get("test", {}).items() if k != "loss"}
-    baselines = metrics.get("baselines", {})
+    test = {k: v for k, v in (metrics.get("test") or {}).items() if k != "loss"}
+    baselines = metrics.get("baselines") or {}
     widths = {b: max(13, len(b) + 2) for b in baselines}  # a column as wide as its name: sift_magsac_full
     kw = max([16, *(len(k) + 2 for k in test)])  # and pose_skipped_small_t
     head = f"{'metric':<{kw}}{'model':>11}" + "".join(f"{b:>{widths[b]}}" for b in baselines)
@@ -120,7 +123,7 @@ def _keep_finished_record(run_dir: Path, output_subdir: str | None) -> None:
     """
     global _finished_record
     _finished_record = None
-    metrics = run_dir / "metrics.json"
+    metrics = run_dir / METRICS_FILE
     if output_subdir is None or not metrics.is_file():
         return
     hydra_dir = run_dir / output_subdir

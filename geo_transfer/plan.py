@@ -24,7 +24,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from geo_transfer.sweeps import NON_IDENTIFYING, epochs_for, run_name
+from geo_transfer.errors import ConfigError, DataError
+from geo_transfer.runs import NON_IDENTIFYING, run_name
+from geo_transfer.sweeps import epochs_for
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 USAGE = "usage: python -m geo_transfer.sweeps plan experiment=<grid> [overrides ...] [--throughput pairs_per_s.json]"
@@ -80,7 +82,7 @@ def job_plan(cfg: DictConfig, name: str) -> JobPlan:
         epochs = epochs_for(n, table)
         return JobPlan(name, backbone, n, batch * world, epochs, epochs * steps_per_epoch(n, batch, world))
     if mode != "steps":
-        raise ValueError(f"budget.mode={mode!r} is unknown; choose steps or epochs")
+        raise ConfigError(f"budget.mode={mode!r} is unknown; choose steps or epochs")
     steps = int(cfg.trainer.max_steps)
     epochs = None if n is None else math.ceil(steps / steps_per_epoch(n, batch, world))
     return JobPlan(name, backbone, n, batch * world, epochs, steps)
@@ -101,7 +103,7 @@ def grid_jobs(overrides: Sequence[str], sweeper_params: Mapping[str, str]) -> li
     for o in overrides:
         key, sep, value = o.partition("=")
         if not sep:
-            raise ValueError(f"override {o!r}: expected key=value")
+            raise ConfigError(f"override {o!r}: expected key=value")
         if _is_sweep(value):
             axes[key] = value.split(",")
         else:
@@ -166,18 +168,18 @@ def format_plan(jobs: Sequence[JobPlan], pairs_per_s: Mapping[str, float] | None
 
 def read_throughput(path: str | os.PathLike) -> dict[str, float]:
     """``{backbone: pairs per second}`` from a JSON file (flat, or the benchmark's table with its ``pairs_per_s``);
-    raises ``ValueError`` naming the file if malformed."""
+    raises ``DataError`` naming the file if it is missing or malformed."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"--throughput {path}: file not found")
+        raise DataError(f"--throughput {path}: file not found")
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise ValueError(f"--throughput {path}: not valid JSON ({e})") from None
+        raise DataError(f"--throughput {path}: not valid JSON ({e})") from None
     if isinstance(data, dict) and isinstance(data.get("pairs_per_s"), dict):  # benchmarks/throughput.py --gpu-table
         data = data["pairs_per_s"]
     if not isinstance(data, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in data.values()):
-        raise ValueError(f"--throughput {path}: expected a JSON object {{backbone: positive pairs per second}}")
+        raise DataError(f"--throughput {path}: expected a JSON object {{backbone: positive pairs per second}}")
     return {str(k): float(v) for k, v in data.items()}
 
 

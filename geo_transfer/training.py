@@ -2,12 +2,12 @@
 Hydra wrappers around :func:`train` and :func:`evaluate`, which tests call directly.
 
 A run directory is complete when it holds ``metrics.json``; that file is written last, atomically.
-A run that raises leaves ``failed.json`` (exception, traceback, config) instead.
+A run that raises leaves ``failed.json`` (exception, traceback, config) instead. Both records, their
+schema and the run directory's layout are :mod:`geo_transfer.runs`.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time
@@ -17,34 +17,18 @@ from typing import Any
 
 import lightning as L
 import numpy as np
-import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from geo_transfer import sweeps, validate
+from geo_transfer import runs, sweeps, validate
 from geo_transfer.baselines import baseline_names, score_baselines
-from geo_transfer.checkpoints import CONFIG_KEY, REQUESTED_KEY, load_checkpoint
-from geo_transfer.errors import GeoTransferError
+from geo_transfer.checkpoints import CONFIG_KEY, REQUESTED_KEY, AtomicCheckpointIO, load_checkpoint
+from geo_transfer.errors import ConfigError, GeoTransferError
 from geo_transfer.models.backbones import weights_record
 from geo_transfer.models.module import GeoTransferModule
+from geo_transfer.runs import FailureRecord, RunRecord
 
 log = logging.getLogger(__name__)
-
-
-def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as JSON through a temporary file, so a reader never sees a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
-    os.replace(tmp, path)
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, torch.Tensor):
-        return x.item() if x.numel() == 1 else x.tolist()
-    if hasattr(x, "item"):
-        return x.item()
-    return str(x)
 
 
 def build_module(cfg: DictConfig, pretrained: bool | None = None) -> GeoTransferModule:
@@ -85,7 +69,7 @@ def _instantiate_all(group: DictConfig | None) -> list:
 
 
 def describe_run(cfg: DictConfig, dm, model: GeoTransferModule) -> dict[str, Any]:
-    """The identifying fields of ``metrics.json`` (everything but the numbers)."""
+    """The identifying fields of ``metrics.json`` (everything but the numbers), as :class:`RunRecord` arguments."""
     d = dm.describe()
     return {
         "task": cfg.task.name,
@@ -134,26 +118,26 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     Returns the ``metrics.json`` content. On error, writes ``failed.json`` and re-raises.
     A run whose directory already holds ``metrics.json`` returns it without training
     (``force=true`` re-runs); with ``resume=true`` an interrupted run continues from its
-    ``last.ckpt`` (see :mod:`geo_transfer.sweeps`). Only rank 0 writes files.
+    ``last.ckpt`` (see :func:`geo_transfer.runs.prepare_run`). Only rank 0 writes files.
     """
     out = Path(cfg.paths.output_dir)
     ckpt_dir = Path(OmegaConf.select(cfg, "callbacks.checkpoint.dirpath", default=None) or out / "checkpoints")
     try:
         validate.check_config(cfg, _overrides())
     except GeoTransferError as e:
-        if not (out / sweeps.METRICS_FILE).exists():
+        if not (out / runs.METRICS_FILE).exists():
             _record_failure(out, cfg, e)
         raise
     requested = OmegaConf.to_container(cfg, resolve=True)  # before the run adapts it (budget, init_ckpt)
-    plan = sweeps.prepare_run(out, ckpt_dir, force=bool(cfg.get("force")), resume=bool(cfg.get("resume")),
+    plan = runs.prepare_run(out, ckpt_dir, force=bool(cfg.get("force")), resume=bool(cfg.get("resume")),
                               config=requested)
     if plan.metrics is not None:
         log.info("%s already holds metrics.json: skipped (force=true re-runs it)", out)
         return plan.metrics
     log.info("run %s: pid %d on %s%s", out, os.getpid(), os.uname().nodename,
              f", resuming from {plan.resume_from}" if plan.resume_from else "")
-    if sweeps.is_global_zero():
-        (out / "failed.json").unlink(missing_ok=True)  # from an earlier attempt of this run
+    if runs.is_global_zero():
+        (out / runs.FAILED_FILE).unlink(missing_ok=True)  # from an earlier attempt of this run
     try:
         return _train(cfg, out, plan.resume_from, requested)
     except (KeyboardInterrupt, SystemExit) as e:
@@ -168,17 +152,13 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
 def _record_failure(out: Path, cfg: DictConfig, e: BaseException) -> None:
     """Write ``failed.json`` (rank 0; nothing when the directory cannot be written)."""
-    if not sweeps.is_global_zero():
+    if not runs.is_global_zero():
         return
     try:
-        write_json(out / "failed.json", {
-            "exception": f"{type(e).__name__}: {e}",
-            "traceback": traceback.format_exc(),
-            "overrides": _overrides(),
-            "config": OmegaConf.to_container(cfg, resolve=False),
-        })
+        FailureRecord(exception=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(), overrides=_overrides(),
+                      config=OmegaConf.to_container(cfg, resolve=False)).write(out)
     except OSError as err:
-        log.warning("cannot write %s: %s", out / "failed.json", err)
+        log.warning("cannot write %s: %s", out / runs.FAILED_FILE, err)
 
 
 def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requested: dict | None = None) -> dict[str, Any]:
@@ -188,7 +168,7 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
     L.seed_everything(cfg.seed, workers=True)
     init = load_checkpoint(cfg.init_ckpt, key="init_ckpt") if cfg.get("init_ckpt") else None
     if init is not None:  # cross-domain: the source run's network, so also its input normalization
-        source = sweeps.adopt_source_model(cfg, init[CONFIG_KEY])
+        source = runs.adopt_source_model(cfg, init[CONFIG_KEY])
     # Build (and so validate) data and model before anything is written or trained.
     dm = instantiate(cfg.data)
     dm.prepare_data()
@@ -207,7 +187,7 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
     if not loggers:  # nothing to monitor learning rates into
         callbacks = [c for c in callbacks if not isinstance(c, L.pytorch.callbacks.LearningRateMonitor)]
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False,
-                                     plugins=[sweeps.AtomicCheckpointIO()])
+                                     plugins=[AtomicCheckpointIO()])
     for lg in loggers:
         lg.log_hyperparams(_flat_hparams(cfg))
 
@@ -218,22 +198,29 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
 
     ckpt = _test_checkpoint(cfg, trainer)
     test = run_test(trainer, model, dm, ckpt, cfg.test.get("passes", 1))
-    metrics = describe_run(cfg, dm, model)
-    metrics["test"] = test
-    metrics["baselines"] = (
+    record = RunRecord(test=test, **describe_run(cfg, dm, model))
+    record.val_best = _val_best(trainer)
+    record.baselines = (
         baselines_over_passes(model.task, dm, baseline_names(cfg), cfg.test.get("passes", 1)) if cfg.test.baselines else {}
     )
-    metrics.update({"checkpoint": ckpt, "overrides": _overrides(), "run_dir": str(out.resolve()),
-                    "wall_time_s": round(time.time() - t0, 2)})
-    if requested is not None:  # what a later run in this directory is compared with before it is skipped
-        metrics["config"] = requested
+    record.checkpoint, record.overrides, record.run_dir = ckpt, _overrides(), str(out.resolve())
+    record.wall_time_s = round(time.time() - t0, 2)
+    record.config = requested  # what a later run in this directory is compared with before it is skipped
     for lg in loggers:
         lg.log_hyperparams(_flat_hparams(cfg), {f"hp/{k}": v for k, v in test.items()})
         lg.finalize("success")
     if trainer.is_global_zero:  # under DDP every rank gets here with the same reduced metrics
-        write_json(out / "metrics.json", metrics)
-        log.info("wrote %s", out / "metrics.json")
-    return metrics
+        log.info("wrote %s", record.write(out))
+    return record.to_dict()
+
+
+def _val_best(trainer: L.Trainer) -> dict[str, float] | None:
+    """``{metric: value}``: the best validation value of the monitored checkpoint callback (``val/sed`` gives
+    ``sed``), the score of the checkpoint ``test.ckpt=best`` tests; ``None`` when nothing was validated."""
+    for cb in trainer.checkpoint_callbacks:
+        if cb.monitor and cb.best_model_score is not None:
+            return {cb.monitor.split("/", 1)[-1]: float(cb.best_model_score)}
+    return None
 
 
 def over_test_crops(dm, passes: int, fn) -> list:
@@ -305,8 +292,9 @@ def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     """The config to evaluate: the model from the checkpoint, data from the checkpoint with the command
     line's data overrides on top.
 
-    ``backbone``, ``encoder``, ``task`` and ``finetune`` always come from the checkpoint, so the
-    network is exactly the trained one. ``data`` is the checkpoint's, unless the command line picks
+    The model is :func:`geo_transfer.runs.model_config` with ``use="evaluate"`` (``backbone``, ``encoder``,
+    ``task``, ``finetune``, ``optim`` and ``seed`` from the checkpoint), so the network is exactly the
+    trained one. ``data`` is the checkpoint's, unless the command line picks
     another data config (``data=kitti``: that config as composed); overrides of single data keys
     (``data.n=...``, ``data.num_workers=0``) apply on top of the checkpoint's data settings.
     Everything else (paths, trainer, test) comes from ``cfg``.
@@ -314,12 +302,9 @@ def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     if not cfg.get("ckpt_path"):
         return cfg
     trained = OmegaConf.create(load_checkpoint(cfg.ckpt_path)[CONFIG_KEY])
-    out = cfg.copy()
+    out = runs.model_config(trained, cfg.copy(), "evaluate")
     keys = [o.lstrip("+").split("=")[0] for o in overrides]
     with open_dict(out):
-        for key in ("backbone", "encoder", "task", "finetune", "optim", "seed"):
-            if key in trained:
-                out[key] = trained[key]
         if "data" not in keys:
             out.data = trained.data
             for key in keys:
@@ -348,22 +333,21 @@ def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, A
         model.load_state_dict(load_checkpoint(cfg.ckpt_path)["state_dict"])
         trainer: L.Trainer = instantiate(cfg.trainer, logger=False, callbacks=[])
         test = run_test(trainer, model, dm, None, cfg.test.get("passes", 1))
-        metrics = describe_run(cfg, dm, model)
-        metrics["test"] = test
+        record = RunRecord(test=test, **describe_run(cfg, dm, model))
         task = model.task
     elif cfg.get("baseline"):
         from geo_transfer.models.tasks import make_task
 
         task = make_task(OmegaConf.to_container(cfg.task, resolve=True))
         d = dm.describe()
-        metrics = {"task": cfg.task.name, "data": d["data"], "pairing": d.get("pairing"),
-                   "backbone": None, "n_train": d["n_train"], "split": d["split"], "seed": cfg.seed, **skipped_pairs(d)}
-        metrics["test"] = baselines_over_passes(task, dm, [cfg.baseline], cfg.test.get("passes", 1))[cfg.baseline]
+        test = baselines_over_passes(task, dm, [cfg.baseline], cfg.test.get("passes", 1))[cfg.baseline]
+        record = RunRecord(test=test, task=cfg.task.name, data=d["data"], pairing=d.get("pairing"), backbone=None,
+                           n_train=d["n_train"], split=d["split"], seed=cfg.seed, **skipped_pairs(d))
     else:
-        raise ValueError("evaluate.py needs ckpt_path=<checkpoint> or baseline=<name>")
+        raise ConfigError("evaluate.py needs ckpt_path=<checkpoint> or baseline=<name>")
     if cfg.test.baselines:
-        metrics["baselines"] = baselines_over_passes(task, dm, baseline_names(cfg), cfg.test.get("passes", 1))
-    metrics.update({"checkpoint": cfg.get("ckpt_path"), "baseline": cfg.get("baseline"),
-                    "overrides": overrides, "run_dir": str(out.resolve())})
-    write_json(out / "metrics.json", metrics)
-    return metrics
+        record.baselines = baselines_over_passes(task, dm, baseline_names(cfg), cfg.test.get("passes", 1))
+    record.checkpoint, record.baseline = cfg.get("ckpt_path"), cfg.get("baseline")
+    record.overrides, record.run_dir = list(overrides), str(out.resolve())
+    record.write(out)
+    return record.to_dict()

@@ -363,17 +363,17 @@ def test_runs_sharing_a_cache_keep_each_others_entries(tmp_path):
 def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path, monkeypatch):
     import torch
 
-    from geo_transfer import sweeps
+    from geo_transfer import checkpoints, runs
 
     ck = tmp_path / "checkpoints"
     ck.mkdir()
-    io = sweeps.AtomicCheckpointIO()
+    io = checkpoints.AtomicCheckpointIO()
 
     def killed_mid_write(self, checkpoint, tmp, storage_options=None):
         Path(tmp).write_bytes(b"trunc")
         raise OSError("disk full")
 
-    monkeypatch.setattr(sweeps.TorchCheckpointIO, "save_checkpoint", killed_mid_write)
+    monkeypatch.setattr(checkpoints.TorchCheckpointIO, "save_checkpoint", killed_mid_write)
     with pytest.raises(OSError, match="disk full"):
         io.save_checkpoint({"step": torch.tensor(1)}, ck / "last.ckpt")
     assert not list(ck.iterdir())
@@ -381,5 +381,5 @@ def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path
     run = _copy_run(trained, tmp_path / "again", finished=False)
     stray = run / "checkpoints" / ".last.ckpt.99999.tmp"
     stray.write_bytes(b"trunc")
-    plan = sweeps.prepare_run(run, run / "checkpoints", resume=True)
+    plan = runs.prepare_run(run, run / "checkpoints", resume=True)
     assert plan.resume_from == run / "checkpoints" / "last.ckpt" and not stray.exists()

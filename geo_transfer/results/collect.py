@@ -4,12 +4,12 @@ A run directory is any folder holding ``.hydra/config.yaml``, ``metrics.json`` o
 (Hydra writes the first when a job starts; the training code writes one of the other two when it
 ends). A run with ``metrics.json`` is *completed*, one with only ``failed.json`` *failed*, one with
 neither *incomplete* (interrupted or still running). A ``metrics.json`` that cannot be parsed is
-reported as *malformed* and skipped, so one bad file never hides a whole sweep.
+reported as *malformed* and skipped, so one bad file never hides a whole sweep. Both records are
+read through :mod:`geo_transfer.runs`, which writes them and documents their schema.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -21,8 +21,8 @@ from typing import Any
 import pandas as pd
 import yaml
 
-METRICS_FILE = "metrics.json"
-FAILED_FILE = "failed.json"
+from geo_transfer.runs import FAILED_FILE, METRICS_FILE, FailureRecord, RecordError, RunRecord
+
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
 HYDRA_OVERRIDES = Path(".hydra") / "overrides.yaml"
 
@@ -146,9 +146,9 @@ def collect_runs(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> RunC
         metrics, failed = run_dir / METRICS_FILE, run_dir / FAILED_FILE
         if metrics.is_file():
             try:
-                rows.append(metrics_row(read_json(metrics), run_dir))
-            except ValueError as err:
-                # the message names the file for callers of read_json/metrics_row; the record holds it apart
+                rows.append(metrics_row(RunRecord.read(metrics), run_dir))
+            except (RecordError, OSError) as err:
+                # the message names the file for callers of RunRecord.read/metrics_row; the record holds it apart
                 collection.malformed.append(MalformedRun(metrics, str(err).removeprefix(f"{metrics}: ")))
         elif failed.is_file():
             collection.failed.append(_read_failed(failed, run_dir))
@@ -175,69 +175,59 @@ def find_run_dirs(root: Path) -> list[Path]:
     return sorted(found, key=_natural_key)
 
 
-def read_json(path: Path) -> Any:
-    """Parse a JSON file; a syntax error becomes a ``ValueError`` naming the file, line and column."""
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: invalid JSON at line {err.lineno} column {err.colno}: {err.msg}") from err
-    except UnicodeDecodeError as err:
-        raise ValueError(f"{path}: not UTF-8 text ({err})") from err
-
-
-def metrics_row(record: Any, run_dir: Path) -> dict[str, Any]:
+def metrics_row(record: RunRecord | Mapping[str, Any], run_dir: Path) -> dict[str, Any]:
     """Flatten one ``metrics.json`` record into a row of the tidy table.
 
     Args:
-        record: the parsed JSON (schema in the package README); unknown keys are ignored.
+        record: the record, or its parsed JSON (schema in :mod:`geo_transfer.runs`; unknown keys are ignored).
         run_dir: the directory the file was found in; it is stored instead of the recorded
             ``run_dir``, which may name another machine.
 
     Raises:
-        ValueError: a required key (:data:`_REQUIRED_KEYS`) is missing or a value has the wrong type.
+        RecordError: a key a row needs (:data:`_REQUIRED_KEYS`) is missing or a value has the wrong type.
     """
     where = run_dir / METRICS_FILE
-    if not isinstance(record, Mapping):
-        raise ValueError(f"{where}: expected a JSON object, got {type(record).__name__}")
-    missing = [key for key in _REQUIRED_KEYS if key not in record]
+    if not isinstance(record, RunRecord):
+        record = RunRecord.from_dict(record, where)
+    missing = [key for key in _REQUIRED_KEYS if key != "test" and getattr(record, key) is None]
     if missing:
-        raise ValueError(f"{where}: missing required key(s) {', '.join(missing)}")
-    params = _mapping(record.get("params"), "params", where)
-    encoder = _mapping(record.get("encoder"), "encoder", where)
-    source = record.get("source")
-    family = record.get("family")
+        raise RecordError(f"{where}: missing required key(s) {', '.join(missing)}")
+    params = record.params or {}
+    encoder = record.encoder or {}
+    source = record.source
+    family = record.family
     row: dict[str, Any] = {
-        "task": str(record["task"]),
-        "data": str(record["data"]),
-        "pairing": record.get("pairing"),
-        "backbone": str(record["backbone"]),
+        "task": str(record.task),
+        "data": str(record.data),
+        "pairing": record.pairing,
+        "backbone": str(record.backbone),
         "family": str(family).lower() if family is not None else None,
-        "params": _integer(params.get("backbone"), "params.backbone", where),
-        "trainable": _integer(params.get("trainable"), "params.trainable", where),
-        "n_train": _integer(record["n_train"], "n_train", where),
-        "split": _integer(record.get("split"), "split", where),
-        "seed": _integer(record.get("seed"), "seed", where),
-        "freeze_blocks": _integer(record.get("freeze_blocks"), "freeze_blocks", where),
-        "frozen": bool(record.get("frozen") or False),
-        "finetune": record.get("finetune"),
+        "params": _integer(params.get("backbone")),
+        "trainable": _integer(params.get("trainable")),
+        "n_train": _integer(record.n_train),
+        "split": _integer(record.split),
+        "seed": _integer(record.seed),
+        "freeze_blocks": _integer(record.freeze_blocks),
+        "frozen": bool(record.frozen or False),
+        "finetune": record.finetune,
         "inputs": encoder.get("inputs"),
         "features": encoder.get("features"),
         "source": source,
-        "target": record["data"] if source is not None else None,
-        "zero_shot": bool(record.get("zero_shot") or False),
+        "target": record.data if source is not None else None,
+        "zero_shot": bool(record.zero_shot or False),
         # backbone.pretrained as configured (None in records written before it was recorded)
-        "pretrained": _mapping(record.get("weights"), "weights", where).get("pretrained"),
+        "pretrained": (record.weights or {}).get("pretrained"),
     }
-    for prefix, block in (("test", record["test"]), ("val_best", record.get("val_best"))):
-        for name, value in _mapping(block, prefix, where).items():
-            row[f"{prefix}_{name}"] = _number(value, f"{prefix}.{name}", where)
-    for baseline, block in _mapping(record.get("baselines"), "baselines", where).items():
-        for name, value in _mapping(block, f"baselines.{baseline}", where).items():
-            row[f"{baseline}_{name}"] = _number(value, f"baselines.{baseline}.{name}", where)
-    overrides = record.get("overrides") or []
+    for prefix, block in (("test", record.test), ("val_best", record.val_best)):
+        for name, value in (block or {}).items():
+            row[f"{prefix}_{name}"] = _number(value)
+    for baseline, block in (record.baselines or {}).items():
+        for name, value in (block or {}).items():
+            row[f"{baseline}_{name}"] = _number(value)
+    overrides = record.overrides or []
     row.update(
-        params_total=_integer(params.get("total"), "params.total", where),
-        wall_time_s=_number(record.get("wall_time_s"), "wall_time_s", where),
+        params_total=_integer(params.get("total")),
+        wall_time_s=_number(record.wall_time_s),
         overrides=" ".join(map(str, overrides)) if isinstance(overrides, list) else str(overrides),
         run_dir=str(run_dir),
     )
@@ -349,43 +339,24 @@ def resolve_metric(df: pd.DataFrame, requested: str | None = None) -> str | None
 # --- parsing helpers --------------------------------------------------------------------------
 
 
-def _mapping(value: Any, key: str, where: Path) -> Mapping[str, Any]:
-    if value is None:
-        return {}
-    if not isinstance(value, Mapping):
-        raise ValueError(f"{where}: {key!r} should be a JSON object, got {value!r}")
-    return value
+def _number(value: Any) -> float:
+    """A number of a checked record (:meth:`RunRecord.from_dict`) as a float; ``null`` is NaN."""
+    return math.nan if value is None else float(value)
 
 
-def _number(value: Any, key: str, where: Path) -> float:
-    if value is None:
-        return math.nan
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{where}: {key!r} should be a number, got {value!r}")
-    return float(value)
-
-
-def _integer(value: Any, key: str, where: Path) -> int | None:
-    if value is None:
-        return None
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{where}: {key!r} should be an integer, got {value!r}")
-    return value
+def _integer(value: Any) -> int | None:
+    """An integer of a checked record as an ``int`` (JSON may write ``32.0``); ``null`` stays ``None``."""
+    return None if value is None else int(value)
 
 
 def _read_failed(path: Path, run_dir: Path) -> FailedRun:
     """A failure record; an unreadable one still counts as a failure, with the reason as its message."""
     try:
-        record = read_json(path)
-        if not isinstance(record, Mapping):
-            raise ValueError(f"{path}: expected a JSON object")
-    except ValueError as err:
+        record = FailureRecord.read(path)
+    except (RecordError, OSError) as err:
         return FailedRun(run_dir, f"unreadable {FAILED_FILE}: {err}", _hydra_overrides(run_dir))
-    overrides = record.get("overrides")
-    overrides = tuple(map(str, overrides)) if isinstance(overrides, list) else _hydra_overrides(run_dir)
-    return FailedRun(run_dir, str(record.get("exception", "")), overrides)
+    overrides = tuple(record.overrides) if record.overrides is not None else _hydra_overrides(run_dir)
+    return FailedRun(run_dir, record.exception, overrides)
 
 
 def _hydra_overrides(run_dir: Path) -> tuple[str, ...]:
