@@ -79,6 +79,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from geo_transfer.errors import ConfigError, DataError
+from geo_transfer.models.freezing import FREEZING_KEYS
 
 log = logging.getLogger(__name__)
 
@@ -572,9 +573,10 @@ FROM_STORED = {
     "evaluate": ("backbone", "encoder", "task", "finetune", "optim", "seed"),
     "init": ("backbone", "encoder", "task.head"),
 }
-#: Keys inside those that the new run still chooses: what trains (``backbone.freeze_blocks``, ``backbone.frozen``)
-#: is the target run's own; ``backbone.pretrained`` is off since the weights come from the checkpoint.
-KEEP_FROM_RUN = {"evaluate": (), "init": ("backbone.freeze_blocks", "backbone.frozen")}
+#: Keys inside those that the new run still chooses: what trains (``backbone.freeze_blocks``, ``backbone.frozen``:
+#: :data:`geo_transfer.models.freezing.FREEZING_KEYS`) is the target run's own; ``backbone.pretrained`` is off since
+#: the weights come from the checkpoint.
+KEEP_FROM_RUN = {"evaluate": (), "init": tuple(f"backbone.{key}" for key in FREEZING_KEYS)}
 SET_FOR_USE = {"evaluate": {}, "init": {"backbone.pretrained": False}}
 
 

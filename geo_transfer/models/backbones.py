@@ -48,6 +48,7 @@ from timm.data import (
 from torch import Tensor, nn
 
 from geo_transfer.errors import GeoTransferError
+from geo_transfer.models.freezing import frozen_groups, keep_frozen_in_eval
 
 _logger = logging.getLogger(__name__)
 
@@ -294,17 +295,10 @@ class Backbone(nn.Module):
         authors' semantics) the stem (patch and position embeddings, class token, pre-LN; a CNN's first convs)
         stays trainable whatever ``freeze_blocks`` is; ``freeze_stem=True`` freezes it together with the first
         ``freeze_blocks`` blocks (nothing when ``freeze_blocks=0``). Calling it again replaces the previous setting.
+        The rule is :func:`geo_transfer.models.freezing.frozen_groups`.
         """
-        if not 0 <= freeze_blocks <= self.num_blocks:
-            raise ValueError(f"freeze_blocks={freeze_blocks} for backbone {self.name!r} is outside "
-                             f"[0, {self.num_blocks}] (its number of {'blocks' if self.family == 'vit' else 'stages'})")
-        if frozen:
-            frozen_groups = self._groups
-        elif freeze_blocks == 0:
-            frozen_groups = []
-        else:
-            frozen_groups = self._groups[int(not freeze_stem) : freeze_blocks + 1]
-        frozen_names = {n for g in frozen_groups for n in g}
+        unit = "blocks" if self.family == "vit" else "stages"
+        frozen_names = frozen_groups(self._groups, freeze_blocks, frozen, freeze_stem, f"backbone {self.name!r}", unit)
         for pname, p in self.model.named_parameters():
             p.requires_grad_(pname not in frozen_names)
         self.train(self.training)
@@ -317,10 +311,7 @@ class Backbone(nn.Module):
         """
         super().train(mode)
         if mode:
-            for module in self.modules():
-                params = list(module.parameters())
-                if params and not any(p.requires_grad for p in params):
-                    module.eval()
+            keep_frozen_in_eval(self)
         return self
 
     def param_counts(self) -> dict[str, int]:

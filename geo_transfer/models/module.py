@@ -17,10 +17,10 @@ from torchmetrics import MeanMetric
 from geo_transfer.data.device_augment import apply_device_augment
 from geo_transfer.models.backbones import create_backbone
 from geo_transfer.models.encoder import PairEncoder
+from geo_transfer.models.freezing import check_finetune, fixed_parts
 from geo_transfer.models.tasks import make_task
 
 BACKBONE_ARGS = ("pretrained", "weights", "weights_dir", "freeze_blocks", "frozen", "img_size", "freeze_stem", "ln_post")
-FINETUNE_MODES = ("full", "head_conv", "head")
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,8 @@ class GeoTransferModule(L.LightningModule):
         task: task config (``name`` plus the task's settings).
         optim: ``lr`` (paper: 1e-4), ``backbone_lr`` (``None`` = ``lr``), ``weight_decay``.
         finetune: what trains: ``full`` (all that the backbone config leaves unfrozen), ``head_conv``
-            (the encoder's convolutions and the head), ``head`` (the head only).
+            (the encoder's convolutions and the head), ``head`` (the head only); the rule is
+            :mod:`geo_transfer.models.freezing`.
         panel_pairs: val pairs drawn in the TensorBoard image panel (0 disables it).
         compile: ``torch.compile`` the backbone in place (parameter names, so checkpoints, unchanged).
             (CNN backbones already run channels-last: see :class:`PairEncoder`.)
@@ -52,8 +53,7 @@ class GeoTransferModule(L.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        if finetune not in FINETUNE_MODES:
-            raise ValueError(f"finetune={finetune!r} is unknown; choose one of {', '.join(FINETUNE_MODES)}")
+        check_finetune(finetune)
         self.task = make_task(dict(task))
         net = create_backbone(backbone["name"], **{k: backbone[k] for k in BACKBONE_ARGS if k in backbone})
         self.encoder = PairEncoder(net, **encoder)
@@ -65,11 +65,8 @@ class GeoTransferModule(L.LightningModule):
         self.val_loss, self.test_loss = MeanMetric(), MeanMetric()
         self.optim_cfg = dict(optim)
         self.panel_pairs = panel_pairs
-        if finetune != "full":
-            net.requires_grad_(False)
-            net.eval()
-            if finetune == "head" and self.encoder.conv is not None:
-                self.encoder.conv.requires_grad_(False)
+        for part in fixed_parts(net, self.encoder.conv, finetune):
+            part.requires_grad_(False)
         self.finetune = finetune
         self.compile_backbone = bool(compile)
         self.train()  # Lightning keeps each submodule's mode as it finds it: put the fixed parts in eval now
@@ -81,10 +78,9 @@ class GeoTransferModule(L.LightningModule):
     def train(self, mode: bool = True):
         super().train(mode)
         # Parts fine-tuning leaves fixed keep their BatchNorm statistics.
-        if mode and self.finetune != "full":
-            self.backbone.eval()
-            if self.finetune == "head" and self.encoder.conv is not None:
-                self.encoder.conv.eval()
+        if mode:
+            for part in fixed_parts(self.backbone, self.encoder.conv, self.finetune):
+                part.eval()
         return self
 
     def on_fit_start(self) -> None:
