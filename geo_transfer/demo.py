@@ -15,6 +15,7 @@ from typing import Any
 
 import pandas as pd
 
+from geo_transfer.errors import GeoTransferError
 from geo_transfer.results.collect import collect_runs
 
 #: Columns two runs of the comparison must share; otherwise the table would compare different experiments.
@@ -23,7 +24,7 @@ SHARED_COLUMNS = ("task", "data", "backbone", "n_train", "split", "seed", "freez
 METRICS = {"shift_l2_px": "shift error (px)", "angle_mae_deg": "angle error (deg)"}
 
 
-class DemoError(ValueError):
+class DemoError(GeoTransferError):
     """The demo's runs cannot be compared: one failed or is missing, or they differ in more than the init."""
 
 

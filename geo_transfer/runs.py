@@ -243,6 +243,8 @@ class RunRecord:
             raise RecordError(f"{where}: expected a JSON object, got {type(data).__name__}")
         if "test" not in data:
             raise RecordError(f"{where}: missing required key(s) test")
+        if not isinstance(data["test"], Mapping):
+            raise RecordError(f"{where}: 'test' should be a JSON object, got {data['test']!r}")
         for key in _MAPPINGS + _METRIC_BLOCKS:
             _check_mapping(data.get(key), key, where)
         for key in _METRIC_BLOCKS:

@@ -327,6 +327,22 @@ def test_bad_values_are_named_before_any_data_is_read(tmp_path, monkeypatch, cap
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())  # nothing was read
 
 
+def test_a_bug_shows_its_traceback_and_does_not_exit_2(tmp_path, monkeypatch, capsys):
+    # Only the project's own error type is a user error; a KeyError deep in the code is a bug to see.
+    from geo_transfer import sweeps
+
+    def bug(cfg):
+        raise KeyError("F")
+
+    monkeypatch.setattr(sweeps, "check_required", bug)
+    run = tmp_path / "run"
+    code, err = _main("train.py", TINY_RUN, run, monkeypatch, capsys)
+    assert code == 1 and "Traceback (most recent call last)" in err and "KeyError: 'F'" in err, err[-3000:]
+    assert not any(line.startswith("error:") for line in err.splitlines())
+    assert not (run / "metrics.json").exists()
+    assert json.loads((run / "failed.json").read_text())["exception"] == "KeyError: 'F'"
+
+
 def test_pickled_checkpoint_gets_a_project_message(tmp_path, monkeypatch, capsys):
     import argparse
 

@@ -5,6 +5,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,10 +16,23 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import OmegaConf
 
+from geo_transfer import runs
 from geo_transfer.checkpoints import AtomicCheckpointIO
-from geo_transfer.runs import RunPlan, adopt_source_model, prepare_run, run_name
+from geo_transfer.results import collect_runs
+from geo_transfer.runs import (
+    METRICS_FILE,
+    FailureRecord,
+    RecordError,
+    RunPlan,
+    RunRecord,
+    adopt_source_model,
+    completed_record,
+    model_config,
+    prepare_run,
+    run_name,
+)
 
-from conftest import compose
+from conftest import ROOT, compose
 
 # --- run names -------------------------------------------------------------------------------
 
@@ -131,3 +147,91 @@ def test_cross_domain_adopts_the_source_network(tmp_path):
         adopt_source_model(cfg, rigid)
 
 
+
+
+def test_evaluation_takes_the_trained_model_and_init_only_the_network(tmp_path):
+    stored = OmegaConf.to_container(
+        compose(["backbone=tiny_vit", "finetune=head", "optim.lr=0.002", "seed=7", "task.head.hidden=[64,32]",
+                 "backbone.freeze_blocks=1"], tmp_path), resolve=True)
+    new = ["backbone=tiny_resnet", "optim.lr=0.0005", "seed=3", "backbone.freeze_blocks=2"]
+    evaluated = model_config(stored, compose(new, tmp_path), "evaluate")
+    assert (evaluated.backbone.name, evaluated.backbone.freeze_blocks, evaluated.finetune) == ("tiny_vit", 1, "head")
+    assert (evaluated.optim.lr, evaluated.seed, list(evaluated.task.head.hidden)) == (0.002, 7, [64, 32])
+    assert evaluated.backbone.pretrained == stored["backbone"]["pretrained"]  # how the weights were made
+    started = model_config(stored, compose(new, tmp_path), "init")
+    assert (started.backbone.name, started.backbone.freeze_blocks, started.backbone.pretrained) == ("tiny_vit", 2, False)
+    assert (started.optim.lr, started.seed, started.finetune, list(started.task.head.hidden)) == (0.0005, 3, "full",
+                                                                                                  [64, 32])
+
+
+# --- the run record, written here and read back by the results -----------------------------------
+
+
+def _record(**changes) -> RunRecord:
+    record = RunRecord(
+        test={"shift_l2_px": 3.25, "angle_mae_deg": 1.5}, task="rigid", data="sample", backbone="tiny_resnet",
+        family="cnn", n_train=32, split=1, seed=1, freeze_blocks=0, frozen=False, finetune="full",
+        encoder={"inputs": "both", "features": "conv"}, zero_shot=False,
+        params={"backbone": 1000, "trainable": 1200, "total": 1300}, weights={"pretrained": True},
+        val_best={"shift_l2_px": 2.75}, baselines={"zero": {"shift_l2_px": 12.0, "angle_mae_deg": 8.0}},
+        overrides=["data.n=32", "data.split=1"], run_dir="/another/machine/run", wall_time_s=4.5,
+        config={"seed": 1})
+    for key, value in changes.items():
+        setattr(record, key, value)
+    return record
+
+
+def test_a_written_record_is_read_back_by_the_results(tmp_path):
+    path = _record().write(tmp_path / "sweep" / "0")
+    FailureRecord(exception="RuntimeError: out of memory", traceback="...", overrides=["data.n=64"]).write(
+        tmp_path / "sweep" / "1")
+    assert path == tmp_path / "sweep" / "0" / METRICS_FILE and not list(path.parent.glob(".*.tmp"))
+    assert RunRecord.read(path) == _record()  # every key survives the file
+
+    runs = collect_runs(tmp_path / "sweep")
+    assert len(runs.df) == 1 and not runs.malformed and not runs.incomplete
+    row = runs.df.iloc[0]
+    assert (row["task"], row["backbone"], row["n_train"], row["split"], row["pretrained"]) == (
+        "rigid", "tiny_resnet", 32, 1, True)
+    assert (row["test_shift_l2_px"], row["val_best_shift_l2_px"], row["zero_angle_mae_deg"]) == (3.25, 2.75, 8.0)
+    assert (row["params"], row["trainable"], row["params_total"]) == (1000, 1200, 1300)
+    assert row["run_dir"] == str((tmp_path / "sweep" / "0").resolve())  # where it was found, not where it was written
+    [failed] = runs.failed
+    assert failed.exception == "RuntimeError: out of memory" and failed.overrides == ("data.n=64",)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"test": None}, "'test' should be a JSON object"),
+    ({"n_train": 2.5}, "'n_train' should be an integer"),
+    ({"test": {"shift_l2_px": "3.2"}}, "'test.shift_l2_px' should be a number"),
+    ({"baselines": {"zero": {"shift_l2_px": True}}}, "'baselines.zero.shift_l2_px' should be a number"),
+    ({"params": {"backbone": "1M"}}, "'params.backbone' should be an integer"),
+])
+def test_a_record_of_the_wrong_type_is_named_and_not_counted_as_completed(tmp_path, change, message):
+    data = {**_record().to_dict(), **change}
+    (tmp_path / METRICS_FILE).write_text(json.dumps(data))
+    with pytest.raises(RecordError, match=f"{METRICS_FILE}: {message}"):
+        RunRecord.read(tmp_path / METRICS_FILE)
+    assert completed_record(tmp_path) is None
+    [malformed] = collect_runs(tmp_path).malformed
+    assert message in malformed.error
+
+
+def test_an_interrupted_record_write_keeps_the_previous_file(tmp_path, monkeypatch):
+    path = _record().write(tmp_path)
+
+    def killed(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(runs.os, "replace", killed)
+    with pytest.raises(OSError, match="disk full"):
+        _record(test={"shift_l2_px": 99.0}).write(tmp_path)
+    assert RunRecord.read(path).test["shift_l2_px"] == 3.25 and [p.name for p in tmp_path.iterdir()] == [METRICS_FILE]
+
+
+def test_the_results_read_records_without_torch():
+    # geo_transfer.runs is the results' reader: it must not make them import torch or Lightning.
+    code = "import sys, geo_transfer.results; print(sorted(m for m in ('torch', 'lightning') if m in sys.modules))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == 0 and done.stdout.strip() == "[]", done.stderr[-2000:]

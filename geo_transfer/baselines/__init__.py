@@ -7,6 +7,7 @@ import torch
 from geo_transfer.baselines.eight_point import eight_point_predictor
 from geo_transfer.baselines.sift_ransac import MATCHING_BASELINES
 from geo_transfer.baselines.simple import constant_predictor, gt_predictor, zero_predictor
+from geo_transfer.errors import ConfigError
 
 BASELINES = {
     "rigid": {"zero": zero_predictor},
@@ -30,7 +31,7 @@ def score_baselines(task, dm, names: list[str]) -> dict[str, dict[str, float]]:
     known = BASELINES[task.name]
     unknown = [n for n in names if n not in known]
     if unknown:
-        raise ValueError(f"baseline {unknown[0]!r} is unknown for task={task.name}; choose from {', '.join(known)}")
+        raise ConfigError(f"baseline {unknown[0]!r} is unknown for task={task.name}; choose from {', '.join(known)}")
     predictors = {n: known[n](task, dm) for n in names}
     metrics = {n: task.make_metrics() for n in names}
     for batch in dm.test_dataloader():

@@ -19,6 +19,7 @@ from torch import Tensor
 
 from geo_transfer.data.correspondences import orb_matches, read_gray, sift_matches
 from geo_transfer.data.images import to_uint8
+from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.fundamental import normalize_fundamental, transform_fundamental
 from geo_transfer.geometry.image_transforms import crop_matrix, resize_matrix
 
@@ -44,7 +45,7 @@ def estimate_fundamental(
         max_iters: iteration cap of the estimator (OpenCV's default, 1000, for every method).
     """
     if detector not in MATCHERS or method not in METHODS:
-        raise ValueError(f"detector={detector!r}, method={method!r}: expected one of {sorted(MATCHERS)} and "
+        raise ConfigError(f"detector={detector!r}, method={method!r}: expected one of {sorted(MATCHERS)} and "
                          f"one of {sorted(METHODS)}")
     pts1, pts2 = MATCHERS[detector](img1, img2, ratio=ratio)
     if len(pts1) < 8:
@@ -95,7 +96,7 @@ class FullResolutionSiftRansacPredictor(SiftRansacPredictor):
         cv2.setRNGSeed(0)
         for i, meta in enumerate(batch["meta"]):
             if "file1" not in meta:
-                raise ValueError("the full-resolution baselines (*_full) need pairs read from image files (data=kitti "
+                raise ConfigError("the full-resolution baselines (*_full) need pairs read from image files (data=kitti "
                                  "or data=flyingthings); use the crop version (without _full) for this data")
             a, b = read_gray(meta["file1"]), read_gray(meta["file2"])
             F = self.estimate(a, b)

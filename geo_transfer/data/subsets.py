@@ -14,11 +14,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from geo_transfer.errors import ConfigError
+
 
 def random_parts(n_items: int, n_parts: int, seed: int = 0) -> list[np.ndarray]:
     """Partition ``range(n_items)`` into ``n_parts`` disjoint random parts of (nearly) equal size."""
     if n_parts < 1:
-        raise ValueError(f"n_splits must be >= 1, got {n_parts}")
+        raise ConfigError(f"n_splits must be >= 1, got {n_parts}")
     perm = np.random.default_rng([seed, 0x5EED]).permutation(n_items)
     return [np.sort(p) for p in np.array_split(perm, n_parts)]
 
@@ -30,7 +32,7 @@ def contiguous_parts(group_sizes: Sequence[int], n_parts: int) -> list[np.ndarra
     neighbouring, nearly identical video frames inside one part, so splits are really disjoint.
     """
     if n_parts < 1:
-        raise ValueError(f"n_splits must be >= 1, got {n_parts}")
+        raise ConfigError(f"n_splits must be >= 1, got {n_parts}")
     parts: list[list[np.ndarray]] = [[] for _ in range(n_parts)]
     offset = 0
     for size in group_sizes:
@@ -50,18 +52,18 @@ def few_shot_subset(parts: Sequence[np.ndarray], n: int | None, split: int, seed
         seed: ``subset_seed`` of the permutation inside the part.
 
     Raises:
-        ValueError: ``split`` out of range, or ``n`` larger than the part.
+        ConfigError: ``split`` out of range, or ``n`` larger than the part.
     """
     if not 0 <= split < len(parts):
-        raise ValueError(f"data.split={split} is out of range: expected 0 <= split < data.n_splits={len(parts)}")
+        raise ConfigError(f"data.split={split} is out of range: expected 0 <= split < data.n_splits={len(parts)}")
     part = np.asarray(parts[split])
     order = part[np.random.default_rng([seed, split]).permutation(len(part))]
     if n is None or n == -1:
         return order
     if n < 1:
-        raise ValueError(f"data.n={n}: expected a positive number of training pairs (or null for all)")
+        raise ConfigError(f"data.n={n}: expected a positive number of training pairs (or null for all)")
     if n > len(order):
-        raise ValueError(
+        raise ConfigError(
             f"data.n={n} is larger than the {len(order)} training pairs available in split {split} "
             f"(the pool of {sum(len(p) for p in parts)} is divided into {len(parts)} disjoint splits); "
             f"use data.n <= {len(order)} or fewer splits (data.n_splits)"
@@ -81,7 +83,7 @@ def window_anchor(split: int, n_splits: int) -> str:
     With three splits this is the authors' ``PART`` = head / mid / tail of every training sequence.
     """
     if not 0 <= split < n_splits:
-        raise ValueError(f"data.split={split} is out of range: expected 0 <= split < data.n_splits={n_splits}")
+        raise ConfigError(f"data.split={split} is out of range: expected 0 <= split < data.n_splits={n_splits}")
     return "head" if split == 0 else "tail" if split == n_splits - 1 else "middle"
 
 
@@ -93,7 +95,7 @@ def window_growth_order(length: int, anchor: str) -> np.ndarray:
     (``middle``, the authors' ``mid_start = len // 2 - L // 2``). Windows of a growing ``L`` are nested.
     """
     if anchor not in ANCHORS:
-        raise ValueError(f"window anchor {anchor!r}: expected one of {ANCHORS}")
+        raise ConfigError(f"window anchor {anchor!r}: expected one of {ANCHORS}")
     if anchor == "head":
         return np.arange(length)
     if anchor == "tail":
@@ -114,11 +116,11 @@ def proportional_quotas(sizes: Sequence[int], n: int) -> np.ndarray:
     one: subsets built from them are nested across ``n``.
 
     Raises:
-        ValueError: ``n`` is negative or larger than ``sum(sizes)``.
+        ConfigError: ``n`` is negative or larger than ``sum(sizes)``.
     """
     sizes = np.asarray(sizes, dtype=np.int64)
     if n < 0 or n > sizes.sum():
-        raise ValueError(f"cannot take {n} items from groups of sizes {sizes.tolist()} (total {int(sizes.sum())})")
+        raise ConfigError(f"cannot take {n} items from groups of sizes {sizes.tolist()} (total {int(sizes.sum())})")
     quotas = np.zeros(len(sizes), dtype=np.int64)
     for _ in range(n):
         priority = np.where(quotas < sizes, sizes / (quotas + 0.5), -1.0)

@@ -154,8 +154,9 @@ BACKBONES: dict[str, BackboneSpec] = {
 }
 
 
-class WeightsNotFoundError(FileNotFoundError):
-    """A pretrained backbone was requested but its weight file is missing and cannot be downloaded."""
+class WeightsNotFoundError(GeoTransferError, FileNotFoundError):
+    """A pretrained backbone was requested but its weight file is missing and cannot be downloaded (a user error:
+    one ``error:`` line; still a ``FileNotFoundError`` for callers that catch that)."""
 
 
 class WeightsDownloadError(GeoTransferError):

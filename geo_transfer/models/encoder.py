@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import Backbone
 
 FUSIONS = ("both", "transformed", "both_hadamard", "hadamard")
@@ -34,7 +35,7 @@ def fuse(a: Tensor, b: Tensor, mode: str) -> Tensor:
         return torch.cat([a, b, a * b], dim=1)
     if mode == "hadamard":
         return a * b
-    raise ValueError(f"encoder.inputs={mode!r} is unknown; choose one of {', '.join(FUSIONS)}")
+    raise ConfigError(f"encoder.inputs={mode!r} is unknown; choose one of {', '.join(FUSIONS)}")
 
 
 def fused_channels(d: int, mode: str) -> int:
@@ -118,11 +119,11 @@ class PairEncoder(nn.Module):
     ) -> None:
         super().__init__()
         if inputs not in FUSIONS:
-            raise ValueError(f"encoder.inputs={inputs!r} is unknown; choose one of {', '.join(FUSIONS)}")
+            raise ConfigError(f"encoder.inputs={inputs!r} is unknown; choose one of {', '.join(FUSIONS)}")
         if features not in FEATURES:
-            raise ValueError(f"encoder.features={features!r} is unknown; choose one of {', '.join(FEATURES)}")
+            raise ConfigError(f"encoder.features={features!r} is unknown; choose one of {', '.join(FEATURES)}")
         if features == "cls" and not backbone.has_cls:
-            raise ValueError(
+            raise ConfigError(
                 f"encoder.features=cls needs a ViT with a CLS token, but backbone {backbone.name!r} is a "
                 f"{backbone.family.upper()}; use encoder.features=conv, spatial or gap"
             )

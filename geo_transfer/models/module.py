@@ -15,6 +15,7 @@ from torch import Tensor
 from torchmetrics import MeanMetric
 
 from geo_transfer.data.device_augment import apply_device_augment
+from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import create_backbone
 from geo_transfer.models.encoder import PairEncoder
 from geo_transfer.models.freezing import check_finetune, fixed_parts
@@ -167,7 +168,7 @@ class GeoTransferModule(L.LightningModule):
         if schedule is None:
             return opt
         if schedule != "cosine":
-            raise ValueError(f"optim.scheduler={schedule!r} is unknown; choose null or cosine")
+            raise ConfigError(f"optim.scheduler={schedule!r} is unknown; choose null or cosine")
         steps = self.trainer.estimated_stepping_batches
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, int(steps)))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
