@@ -7,7 +7,7 @@
 # This file is also the protocol the other studies share (kitti_grid, flyingthings_grid, freeze_grid,
 # ablation, mini_study extend it): early stopping on the val loss, the best-val checkpoint tested,
 # the training budget (epochs per data size; `python -m geo_transfer.sweeps plan experiment=rigid_grid` prints it), and fixed job directories, so that running a sweep again skips its completed
-# jobs and resumes its interrupted ones (geo_transfer/sweeps.py).
+# jobs and resumes its interrupted ones (geo_transfer/runs.py).
 defaults:
   - override /data: imagenette
   - override /task: rigid
