@@ -130,7 +130,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         raise
     requested = OmegaConf.to_container(cfg, resolve=True)  # before the run adapts it (budget, init_ckpt)
     plan = runs.prepare_run(out, ckpt_dir, force=bool(cfg.get("force")), resume=bool(cfg.get("resume")),
-                              config=requested)
+                            config=requested)
     if plan.metrics is not None:
         log.info("%s already holds metrics.json: skipped (force=true re-runs it)", out)
         return plan.metrics
