@@ -356,7 +356,7 @@ def test_failed_job_does_not_stop_the_sweep_and_rerun_skips(tmp_path, sweep_cach
     metrics = json.loads((ok / "metrics.json").read_text())
     assert metrics["encoder"]["features"] == "conv" and set(metrics["test"]) >= {"shift_l2_px", "angle_mae_deg"}
     failed = json.loads((bad / "failed.json").read_text())
-    assert failed["exception"].startswith("ValueError") and "cls" in failed["exception"]
+    assert failed["exception"].startswith("ConfigError") and "cls" in failed["exception"]
     assert "encoder.features=cls" in failed["overrides"] and not (bad / "metrics.json").exists()
     if launcher != "basic":
         return
@@ -366,7 +366,7 @@ def test_failed_job_does_not_stop_the_sweep_and_rerun_skips(tmp_path, sweep_cach
     assert again.returncode == 0, again.stderr[-3000:]
     assert (ok / "metrics.json").stat().st_mtime_ns == stamp
     assert "skipped" in (ok / "train.log").read_text()
-    assert json.loads((bad / "failed.json").read_text())["exception"].startswith("ValueError")
+    assert json.loads((bad / "failed.json").read_text())["exception"].startswith("ConfigError")
 
 
 @pytest.mark.slow
