@@ -330,6 +330,22 @@ def test_bad_values_are_named_before_any_data_is_read(tmp_path, monkeypatch, cap
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())  # nothing was read
 
 
+def test_a_bug_shows_its_traceback_and_does_not_exit_2(tmp_path, monkeypatch, capsys):
+    # Only the project's own error type is a user error; a KeyError deep in the code is a bug to see.
+    from geo_transfer import sweeps
+
+    def bug(cfg):
+        raise KeyError("F")
+
+    monkeypatch.setattr(sweeps, "check_required", bug)
+    run = tmp_path / "run"
+    code, err = _main("train.py", TINY_RUN, run, monkeypatch, capsys)
+    assert code == 1 and "Traceback (most recent call last)" in err and "KeyError: 'F'" in err, err[-3000:]
+    assert not any(line.startswith("error:") for line in err.splitlines())
+    assert not (run / "metrics.json").exists()
+    assert json.loads((run / "failed.json").read_text())["exception"] == "KeyError: 'F'"
+
+
 def test_pickled_checkpoint_gets_a_project_message(tmp_path, monkeypatch, capsys):
     import argparse
 
@@ -366,17 +382,17 @@ def test_runs_sharing_a_cache_keep_each_others_entries(tmp_path):
 def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path, monkeypatch):
     import torch
 
-    from geo_transfer import sweeps
+    from geo_transfer import checkpoints, runs
 
     ck = tmp_path / "checkpoints"
     ck.mkdir()
-    io = sweeps.AtomicCheckpointIO()
+    io = checkpoints.AtomicCheckpointIO()
 
     def killed_mid_write(self, checkpoint, tmp, storage_options=None):
         Path(tmp).write_bytes(b"trunc")
         raise OSError("disk full")
 
-    monkeypatch.setattr(sweeps.TorchCheckpointIO, "save_checkpoint", killed_mid_write)
+    monkeypatch.setattr(checkpoints.TorchCheckpointIO, "save_checkpoint", killed_mid_write)
     with pytest.raises(OSError, match="disk full"):
         io.save_checkpoint({"step": torch.tensor(1)}, ck / "last.ckpt")
     assert not list(ck.iterdir())
@@ -384,7 +400,7 @@ def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path
     run = _copy_run(trained, tmp_path / "again", finished=False)
     stray = run / "checkpoints" / ".last.ckpt.99999.tmp"
     stray.write_bytes(b"trunc")
-    plan = sweeps.prepare_run(run, run / "checkpoints", resume=True)
+    plan = runs.prepare_run(run, run / "checkpoints", resume=True)
     assert plan.resume_from == run / "checkpoints" / "last.ckpt" and not stray.exists()
 
 
