@@ -1,4 +1,5 @@
-"""Batched augmentation on the training device against the per-item (OpenCV) path, at the same parameters."""
+"""Batched augmentation on the training device against the per-item (OpenCV) path, at the same parameters,
+for both tasks: rigid pairs, and F pairs of the planar scenes and of the real KITTI slice."""
 
 import cv2
 import numpy as np
@@ -7,7 +8,9 @@ import torch
 
 from geo_transfer.data.base import collate_pairs
 from geo_transfer.data.device_augment import apply_device_augment, gaussian_kernels
+from geo_transfer.data.fmatrix_pairs import FundamentalPairDataset
 from geo_transfer.data.images import Jitter, resize, to_uint8
+from geo_transfer.data.kitti_datamodule import KittiDataModule
 from geo_transfer.data.rigid_pairs import RigidPairDataset
 from geo_transfer.data.sample_datamodule import SampleDataModule, load_photo
 
@@ -29,6 +32,28 @@ def _levels(x):
     return np.stack([to_uint8(im, MEAN, STD) for im in x]).astype(np.int16)
 
 
+def assert_same_batches(bd, bw, *, exact=(), warped=False):
+    """``bd`` (rendered on the device) against ``bw`` (per item): the same keys, every target tensor and ``meta``
+    identical, images equal up to rounding (``exact``: these image keys to the level)."""
+    assert set(bd) == set(bw)
+    for k, v in bw.items():
+        if torch.is_tensor(v) and k not in ("img1", "img2"):  # targets: computed in the worker on both paths
+            assert torch.equal(bd[k], v), k
+    assert bd["meta"] == bw["meta"]
+    for k in ("img1", "img2"):
+        assert bd[k].shape == bw[k].shape and bd[k].dtype == torch.float32
+        d = np.abs(_levels(bd[k]) - _levels(bw[k]))
+        if k in exact:
+            assert d.max() == 0, k
+        elif warped:
+            # OpenCV's fixed-point bilinear weights and its uint8 rounding between warp and jitter: a level or
+            # two, on few pixels; a wrong crop, angle, shift, border or jitter parameter moves most pixels by far more.
+            assert d.mean() < 0.25, (k, d.mean())
+            assert np.mean(d > 2) < 2e-3, (k, np.mean(d > 2))
+        else:  # crop and jitter only: float rounding before the uint8 truncation flips a level, rarely
+            assert d.max() <= 1 and np.mean(d > 0) < 1e-4, (k, d.max(), np.mean(d > 0))
+
+
 @pytest.mark.parametrize("outside", ["black", "source"])
 @pytest.mark.parametrize("jitter", [None, Jitter(), Jitter(0.2, 0.2, 0.5, (0.1, 1.5), None)],
                          ids=["no-jitter", "authors-jitter", "demo-jitter"])
@@ -43,19 +68,9 @@ def test_batched_device_path_matches_per_item_path(images, outside, jitter):
             items_d.append(device[i])
     bw = collate_pairs(items_w)
     bd = apply_device_augment(collate_pairs(items_d))
-    assert set(bd) == set(bw)
-    for k in ("target", "angle_deg", "shift_px"):  # identical targets: drawn in the worker on both paths
-        assert torch.equal(bd[k], bw[k])
-    assert [m["crop_xy"] for m in bd["meta"]] == [m["crop_xy"] for m in bw["meta"]]
-    for k in ("img1", "img2"):
-        assert bd[k].shape == bw[k].shape and bd[k].dtype == torch.float32
-        d = np.abs(_levels(bd[k]) - _levels(bw[k]))
-        # OpenCV's fixed-point bilinear weights and its uint8 rounding between warp and jitter: a level or two,
-        # on few pixels; a wrong crop, angle, shift, border or jitter parameter moves most pixels by far more.
-        assert d.mean() < 0.25, (k, d.mean())
-        assert np.mean(d > 2) < 2e-3, (k, np.mean(d > 2))
-    if jitter is None:  # no jitter: the crop is the source itself, exactly
-        assert np.array_equal(_levels(bd["img1"]), _levels(bw["img1"]))
+    assert set(bw) >= {"target", "angle_deg", "shift_px"}
+    # no jitter: the crop is the source itself, exactly
+    assert_same_batches(bd, bw, exact=("img1",) if jitter is None else (), warped=True)
 
 
 def test_gaussian_kernels_match_opencv():
@@ -73,8 +88,24 @@ def test_gaussian_kernels_match_opencv():
             np.testing.assert_allclose(k.numpy(), ref, atol=1e-7)
 
 
+def assert_loaders_match(w, d, epochs: int = 2, *, warped: bool, exact=()) -> None:
+    """The training loaders of two set-up data modules (per item ``w``, device ``d``), epoch by epoch: the device
+    path renders what the per-item path loads, through the data module's own batch hook."""
+    n = 0
+    for epoch in range(epochs):
+        lw, ld = w.train_dataloader(), d.train_dataloader()
+        lw.sampler.set_epoch(epoch)
+        ld.sampler.set_epoch(epoch)
+        for bw, bd in zip(lw, ld, strict=True):
+            assert "img1" not in bd and "crop_xy" in bd  # the worker only reads the sources
+            bd = d.on_after_batch_transfer(bd, 0)
+            assert_same_batches(bd, bw, warped=warped, exact=exact)
+            n += 1
+    assert n >= epochs
+
+
 def test_loader_batches_are_the_same_function_of_seed_epoch_and_item():
-    """Through the training loader: the device path renders what the per-item path loads, epoch by epoch."""
+    """Rigid pairs through the training loader."""
     def dm(augment_on):
         d = SampleDataModule(train_photos=["astronaut", "camera"], val_photos=["clock"], test_photos=["coffee"],
                              tile_stride=64, n_splits=1, batch_size=4, num_workers=0, augment_on=augment_on,
@@ -82,24 +113,82 @@ def test_loader_batches_are_the_same_function_of_seed_epoch_and_item():
         d.setup()
         return d
 
-    w, d = dm("worker"), dm("device")
-    for epoch in range(2):
-        lw, ld = w.train_dataloader(), d.train_dataloader()
-        lw.sampler.set_epoch(epoch)
-        ld.sampler.set_epoch(epoch)
-        for bw, bd in zip(lw, ld, strict=True):
-            assert "src" in bd and "img1" not in bd  # the worker only reads the source
-            bd = apply_device_augment(bd)
-            assert torch.equal(bd["target"], bw["target"])
-            assert np.abs(_levels(bd["img2"]) - _levels(bw["img2"])).mean() < 0.25
+    assert_loaders_match(dm("worker"), dm("device"), warped=True)
     with pytest.raises(ValueError, match="data.augment_on='gpu' is unknown"):
         dm("gpu")
 
 
-def test_fmatrix_sample_data_refuses_the_device_path():
-    with pytest.raises(ValueError, match="task=fmatrix needs data.augment_on=worker"):
-        SampleDataModule(task="fmatrix", train_photos=["astronaut"], val_photos=["clock"], test_photos=["coffee"],
-                         augment_on="device")
+def planar_dm(augment_on: str, cache_dir=None) -> SampleDataModule:
+    dm = SampleDataModule(task="fmatrix", train_photos=["astronaut", "camera"], val_photos=["clock"],
+                          test_photos=["coffee"], scene=dict(train_scenes=12, val_scenes=2, test_scenes=2), n_splits=1,
+                          batch_size=4, num_workers=0, augment_on=augment_on, mean=MEAN, std=STD, cache_dir=cache_dir)
+    dm.setup()
+    return dm
+
+
+def test_planar_fmatrix_loader_batches_match_on_both_paths(tmp_path):
+    """F pairs of the planar scenes (no jitter there): the same crops to the level, the same F, points, cameras."""
+    w, d = planar_dm("worker", tmp_path), planar_dm("device", tmp_path)
+    assert d.val_set.augment_on == "device" and "img1" in d.val_set[0]  # evaluation items: rendered in the worker
+    assert_loaders_match(w, d, warped=False, exact=("img1", "img2"))
+
+
+@pytest.mark.parametrize("jitter", [Jitter(), Jitter(0.2, 0.2, 0.5, (0.1, 1.5), None)], ids=["authors", "sized-blur"])
+def test_fmatrix_items_with_jitter_match_on_both_paths(jitter):
+    """The F item dataset with colour jitter and blur, at the same item generators on both paths."""
+    base = planar_dm("worker").train_set
+
+    def dataset(augment_on):
+        return FundamentalPairDataset(base.images, base.records, base.points, train=True, jitter=jitter, mean=MEAN,
+                                      std=STD, augment_on=augment_on)
+
+    worker, device = dataset("worker"), dataset("device")
+    items_w, items_d = [], []
+    for i in range(len(base)):
+        torch.manual_seed(i)  # the item generator's seed: the same for both paths
+        items_w.append(worker[i])
+        torch.manual_seed(i)
+        items_d.append(device[i])
+    bw, bd = collate_pairs(items_w), apply_device_augment(collate_pairs(items_d))
+    assert set(bw) >= {"F", "pts1", "pts2", "pts_mask", "K1", "K2", "R", "t"}
+    assert_same_batches(bd, bw, warped=False)
+    # the jitter did change the images (the comparison above is not of two unjittered crops)
+    plain = dataset("worker")
+    plain.jitter = None
+    torch.manual_seed(0)
+    assert np.abs(_levels(plain[0]["img1"][None]) - _levels(bw["img1"][:1])).mean() > 1
+
+
+@pytest.mark.realdata
+def test_kitti_loader_batches_match_on_both_paths(shared_data, tmp_path):
+    """The real KITTI slice (sequence 01, with the authors' jitter): both paths through the training loader."""
+    def dm(augment_on):
+        d = KittiDataModule(root=str(shared_data / "kitti_odometry"), train_sequences=["01"], val_sequences=["01"],
+                            test_sequences=["01"], frame_range=[0, 12], n_splits=1, val_size=2, test_size=2,
+                            batch_size=4, num_workers=0, cache_dir=str(tmp_path), mean=MEAN, std=STD,
+                            jitter=dict(brightness=0.3, contrast=0.3, blur_prob=1.0, blur_sigma=[0.1, 0.35],
+                                        blur_kernel=3), augment_on=augment_on)
+        d.setup()
+        return d
+
+    w, d = dm("worker"), dm("device")
+    assert d.train_set.images.shape[1:] == (256, 256, 3)  # the 1241x376 views resized, as every F dataset's
+    assert_loaders_match(w, d, epochs=1, warped=False)
+
+
+def test_fmatrix_training_on_the_device_path_follows_the_per_item_path(tmp_path):
+    """Through Lightning: the data module's hook renders F batches, and training sees what the per-item path gives."""
+    from geo_transfer.training import train
+
+    from conftest import FAST_COMMON, compose
+
+    short = ["task=fmatrix", "data=sample", *FAST_COMMON, "+data.scene.train_scenes=8", "+data.scene.val_scenes=4",
+             "+data.scene.test_scenes=4", "trainer.max_steps=2", "trainer.val_check_interval=2",
+             "+trainer.limit_val_batches=1", "seed=5"]
+    runs = {on: train(compose([*short, f"data.augment_on={on}"], tmp_path / on))["test"] for on in ("worker", "device")}
+    assert runs["device"]["sed"] > 0
+    # the same pairs up to float rounding of the normalization: the same two steps, the same test numbers
+    assert runs["device"] == pytest.approx(runs["worker"], rel=1e-3)
 
 
 

@@ -25,6 +25,7 @@ eval_seed: 1234
 val_size: 500
 test_size: null
 crop: random
+augment_on: worker         # worker: each training pair cropped and jittered in a loader worker | device: batched on the training device (see docs/protocol.md)
 jitter:                    # training items only (val/test never): paper "brightness, contrast, Gaussian blur";
   brightness: 0.3           # values of the authors' Dataset.py get_transform: ColorJitter(brightness=0.3,
   contrast: 0.3             # contrast=0.3), GaussianBlur(kernel_size=3, sigma=(0.1, 0.35)) on every image.

@@ -17,7 +17,7 @@ test_pairs_per_image: 2
 max_angle_deg: ${oc.select:task.max_angle_deg,30}
 max_shift_px: ${oc.select:task.max_shift_px,32}
 outside: black            # authors (TF.affine on the 224 crop: uncovered corners black) | source: the rest of the 256x256 image
-augment_on: worker       # worker: each pair rendered in a loader worker | device: batched on the training device (rigid task; see docs/protocol.md)
+augment_on: worker       # worker: each pair rendered in a loader worker | device: batched on the training device (both tasks; see docs/protocol.md)
 jitter:                    # the paper names brightness, contrast and Gaussian blur without values; these are
   brightness: 0.3           # the authors' (Dataset.py get_transform: ColorJitter(0.3, 0.3),
   contrast: 0.3             # GaussianBlur(kernel_size=3, sigma=(0.1, 0.35)) on every image)

@@ -19,7 +19,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, default_collate
 
-DEVICE_AUGMENT_KEY = "device_augment"  # see geo_transfer.data.device_augment
+from geo_transfer.data.device_augment import DEVICE_AUGMENT_KEY, apply_device_augment
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -293,6 +294,11 @@ class PairDataModule(L.LightningDataModule):
         """``(world_size, global_rank)`` of the attached trainer; ``(1, 0)`` without one."""
         trainer = getattr(self, "trainer", None)
         return (trainer.world_size, trainer.global_rank) if trainer is not None else (1, 0)
+
+    def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
+        # data.augment_on=device: a training batch holds uint8 sources and per-item parameters; render it here, on
+        # the device Lightning has just moved it to (in fit, validate and test, on every DDP rank). Other batches pass.
+        return apply_device_augment(batch)
 
     def train_dataloader(self) -> DataLoader:
         world, rank = self._ranks()

@@ -1,18 +1,22 @@
-"""Batched augmentation of rigid training pairs on the training device (``data.augment_on=device``).
+"""Batched augmentation of training pairs on the training device (``data.augment_on=device``).
 
 With ``augment_on=worker`` (the per-item path) a loader worker crops, warps, jitters and normalizes
-every pair. With ``augment_on=device`` the worker only reads the decoded ``uint8`` source image from
+every pair. With ``augment_on=device`` the worker only reads the decoded ``uint8`` source images from
 the memory-mapped cache and draws the item's random parameters from the item's generator, in the
 same order as the per-item path (so training stays a pure function of (seed, epoch, item), and
-resume stays bit-identical); :class:`RigidDeviceAugment` then renders the whole batch in a few
-tensor operations on the device where the batch lands (``GeoTransferModule.on_after_batch_transfer``):
-crop by indexing, the rigid warp by ``affine_grid``/``grid_sample`` (bilinear, zeros outside, as
-``cv2.warpAffine``), contrast and brightness as per-image factors, and the Gaussian blur as one
-grouped separable convolution with per-image kernels (reflect-101 border, as ``cv2.GaussianBlur``).
+resume stays bit-identical); the item's renderer (:class:`RigidDeviceAugment` or
+:class:`FundamentalDeviceAugment`) then renders the whole batch in a few tensor operations on the
+device where the batch lands (the data module's ``on_after_batch_transfer``,
+:meth:`geo_transfer.data.base.PairDataModule.on_after_batch_transfer`): crop by indexing, the rigid
+warp by ``affine_grid``/``grid_sample`` (bilinear, zeros outside, as ``cv2.warpAffine``), contrast
+and brightness as per-image factors, and the Gaussian blur as one grouped separable convolution with
+per-image kernels (reflect-101 border, as ``cv2.GaussianBlur``). Both renderers share the crop,
+jitter and normalization of :class:`DeviceAugment`; only the rigid one warps.
 
 Results match the per-item path up to interpolation rounding (OpenCV's fixed-point bilinear weights
-and its intermediate ``uint8`` rounding): the test compares the two at the same parameters.
-The targets (angle, shift) are drawn in the worker and are identical on both paths.
+and its intermediate ``uint8`` rounding): the test compares the two at the same parameters. Crops
+without jitter are exact. Every target is computed in the worker and is identical on both paths:
+the rigid (angle, shift), and for the F task the crop's F, points and cameras.
 """
 
 from __future__ import annotations
@@ -24,10 +28,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from geo_transfer.data.base import DEVICE_AUGMENT_KEY as BATCH_KEY  # the batch entry carrying the renderer
 from geo_transfer.geometry.rigid import image_center, rigid_matrix
 
 AUGMENT_ON = ("worker", "device")
+DEVICE_AUGMENT_KEY = "device_augment"  # the batch entry carrying the renderer of a device-rendered batch
+BATCH_KEY = DEVICE_AUGMENT_KEY
 
 
 def check_augment_on(value: str) -> str:
@@ -105,59 +110,112 @@ def warp(img: Tensor, matrices: Tensor, out: int) -> Tensor:
     return F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
-class RigidDeviceAugment:
-    """Render a batch of rigid training pairs from sources and per-item parameters, on the batch's device.
+def crop(src: Tensor, crop_xy: Tensor, size: int) -> Tensor:
+    """Crop by indexing: ``(B, S, S, 3)`` uint8 sources, ``(B, 2)`` int top-left ``(x0, y0)`` (pixels)
+    -> ``(B, 3, size, size)`` float32 levels in [0, 255], exactly the source pixels."""
+    dev, b = src.device, src.shape[0]
+    rows = crop_xy[:, 1, None].long() + torch.arange(size, device=dev)  # (B, size)
+    cols = crop_xy[:, 0, None].long() + torch.arange(size, device=dev)
+    bi = torch.arange(b, device=dev)[:, None, None]
+    return src[bi, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2).float()
+
+
+def jitter_params(jitter, rng: np.random.Generator) -> Tensor:
+    """``(2, 3)`` float32 (contrast, brightness, blur sigma) of the two images of a pair, drawn from ``rng`` in
+    the order the per-item path draws them (image 1, then image 2); no draw and the identity when ``jitter``
+    (a :class:`geo_transfer.data.images.Jitter`) is ``None``."""
+    params = [jitter.draw(rng) for _ in range(2)] if jitter is not None else [(1.0, 1.0, 0.0)] * 2
+    return torch.tensor(np.array(params, dtype=np.float64), dtype=torch.float32)
+
+
+class DeviceAugment:
+    """What every batched renderer shares: jitter of both images and the backbone normalization.
 
     Args:
         crop_size: network input side (224).
-        outside: ``source`` or ``black``, as :class:`geo_transfer.data.rigid_pairs.RigidPairDataset`.
         mean, std: backbone normalization.
         blur_kernel: odd blur kernel side, or ``None`` (sized from sigma); see :class:`Jitter`.
         jitter: whether the items carry jitter parameters to apply.
 
-    Input batch (collated worker items): ``src`` ``(B, S, S, 3)`` uint8; ``crop_xy`` ``(B, 2)`` int
-    (top-left of the crop, pixels); ``angle_deg`` ``(B,)``; ``shift_px`` ``(B, 2)``; ``jitter``
-    ``(B, 2, 3)`` (per image of the pair: contrast, brightness, sigma). Output: the same batch with
-    ``img1``, ``img2`` ``(B, 3, crop, crop)`` float32 normalized, and without ``src``/``crop_xy``/``jitter``.
+    Subclasses implement :meth:`geometry`. Input batch (collated worker items): the subclass's sources,
+    ``crop_xy`` ``(B, 2)`` int (top-left of the crop, pixels) and ``jitter`` ``(B, 2, 3)`` (per image of the
+    pair: contrast, brightness, sigma). Output: the same batch with ``img1``, ``img2`` ``(B, 3, crop, crop)``
+    float32 normalized, and without the sources, ``crop_xy`` and ``jitter``.
     """
 
     # A plain class, not a dataclass: Lightning's batch transfer would try to rebuild a dataclass field by field.
-    def __init__(self, crop_size: int, outside: str, mean: Sequence[float], std: Sequence[float],
+    def __init__(self, crop_size: int, mean: Sequence[float], std: Sequence[float],
                  blur_kernel: int | None, jitter: bool) -> None:
-        self.crop_size, self.outside, self.mean, self.std = crop_size, outside, tuple(mean), tuple(std)
+        self.crop_size, self.mean, self.std = crop_size, tuple(mean), tuple(std)
         self.blur_kernel, self.jitter = blur_kernel, jitter
 
-    def render(self, src: Tensor, crop_xy: Tensor, angle_deg: Tensor, shift_px: Tensor,
-               jitter_params: Tensor | None) -> tuple[Tensor, Tensor]:
-        """Unnormalized ``(img1, img2)``, each ``(B, 3, crop, crop)`` float32 in [0, 255]."""
-        c, dev = self.crop_size, src.device
-        b = src.shape[0]
-        rows = crop_xy[:, 1, None].long() + torch.arange(c, device=dev)  # (B, c)
-        cols = crop_xy[:, 0, None].long() + torch.arange(c, device=dev)
-        bi = torch.arange(b, device=dev)[:, None, None]
-        img1 = src[bi, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2).float()  # (B, 3, c, c)
-        M = rigid_matrix(angle_deg.double(), shift_px.double(), image_center(c))  # (B, 3, 3)
-        if self.outside == "source":
-            to_crop = torch.eye(3, dtype=torch.float64, device=dev).repeat(b, 1, 1)
-            to_crop[:, 0, 2], to_crop[:, 1, 2] = -crop_xy[:, 0].double(), -crop_xy[:, 1].double()
-            img2 = warp(src.permute(0, 3, 1, 2).float(), M @ to_crop, c)
-        else:
-            img2 = warp(img1, M, c)
-        img2 = img2.round()  # the per-item path's warp writes uint8
+    def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:
+        """Pop the sources and ``crop_xy`` from ``batch``; unjittered ``(img1, img2)``, each ``(B, 3, crop, crop)``
+        float32 levels in [0, 255]."""
+        raise NotImplementedError
+
+    def render(self, batch: dict) -> tuple[Tensor, Tensor]:
+        """Unnormalized ``(img1, img2)``, each ``(B, 3, crop, crop)`` float32 in [0, 255]; pops the inputs."""
+        img1, img2 = self.geometry(batch)
+        jitter_params = batch.pop("jitter", None)
         if self.jitter and jitter_params is not None:
+            b = img1.shape[0]
             pair = jitter(torch.cat([img1, img2]), torch.cat([jitter_params[:, 0], jitter_params[:, 1]]),
                           self.blur_kernel)
             img1, img2 = pair[:b], pair[b:]
         return img1, img2
 
     def __call__(self, batch: dict) -> dict:
-        src = batch.pop("src")
-        img1, img2 = self.render(src, batch.pop("crop_xy"), batch["angle_deg"], batch["shift_px"],
-                                 batch.pop("jitter", None))
-        m = torch.tensor(self.mean, dtype=torch.float32, device=src.device).view(1, 3, 1, 1) * 255
-        s = torch.tensor(self.std, dtype=torch.float32, device=src.device).view(1, 3, 1, 1) * 255
+        img1, img2 = self.render(batch)
+        m = torch.tensor(self.mean, dtype=torch.float32, device=img1.device).view(1, 3, 1, 1) * 255
+        s = torch.tensor(self.std, dtype=torch.float32, device=img1.device).view(1, 3, 1, 1) * 255
         batch["img1"], batch["img2"] = (img1 - m) / s, (img2 - m) / s
         return batch
+
+
+class RigidDeviceAugment(DeviceAugment):
+    """Render a batch of rigid training pairs from sources and per-item parameters, on the batch's device.
+
+    Args:
+        crop_size, mean, std, blur_kernel, jitter: see :class:`DeviceAugment`.
+        outside: ``source`` or ``black``, as :class:`geo_transfer.data.rigid_pairs.RigidPairDataset`.
+
+    Input batch, beyond :class:`DeviceAugment`'s: ``src`` ``(B, S, S, 3)`` uint8; ``angle_deg`` ``(B,)``;
+    ``shift_px`` ``(B, 2)`` (kept in the batch).
+    """
+
+    def __init__(self, crop_size: int, outside: str, mean: Sequence[float], std: Sequence[float],
+                 blur_kernel: int | None, jitter: bool) -> None:
+        super().__init__(crop_size, mean, std, blur_kernel, jitter)
+        self.outside = outside
+
+    def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:
+        src, crop_xy = batch.pop("src"), batch.pop("crop_xy")
+        c, dev = self.crop_size, src.device
+        b = src.shape[0]
+        img1 = crop(src, crop_xy, c)  # (B, 3, c, c)
+        M = rigid_matrix(batch["angle_deg"].double(), batch["shift_px"].double(), image_center(c))  # (B, 3, 3)
+        if self.outside == "source":
+            to_crop = torch.eye(3, dtype=torch.float64, device=dev).repeat(b, 1, 1)
+            to_crop[:, 0, 2], to_crop[:, 1, 2] = -crop_xy[:, 0].double(), -crop_xy[:, 1].double()
+            img2 = warp(src.permute(0, 3, 1, 2).float(), M @ to_crop, c)
+        else:
+            img2 = warp(img1, M, c)
+        return img1, img2.round()  # the per-item path's warp writes uint8
+
+
+class FundamentalDeviceAugment(DeviceAugment):
+    """Render a batch of F training pairs (:class:`geo_transfer.data.fmatrix_pairs.FundamentalPairDataset`):
+    the same crop window in both views, then each view's jitter; the F, points and cameras of the crop come
+    from the worker unchanged.
+
+    Input batch, beyond :class:`DeviceAugment`'s: ``src1``, ``src2`` ``(B, S, S, 3)`` uint8, the two views at
+    ``image_size`` (one ``S`` for every item of a dataset: its views are rows of one image array).
+    """
+
+    def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:
+        crop_xy, c = batch.pop("crop_xy"), self.crop_size
+        return crop(batch.pop("src1"), crop_xy, c), crop(batch.pop("src2"), crop_xy, c)
 
 
 def apply_device_augment(batch):

@@ -40,6 +40,13 @@ from geo_transfer.data.correspondences import (
     PointRequest,
     Points,
 )
+from geo_transfer.data.device_augment import (
+    BATCH_KEY,
+    FundamentalDeviceAugment,
+    check_augment_on,
+    jitter_params,
+    source_tensor,
+)
 from geo_transfer.data.images import Jitter, build_image_array, read_image, to_tensor
 from geo_transfer.data.subsets import (
     SUBSET_MODES,
@@ -180,6 +187,11 @@ class FundamentalPairDataset(Dataset):
         eval_seed: seed of evaluation items (only used by random choices; crops of evaluation items are centred).
         jitter: photometric augmentation of training items (each view independently); never applied to
             evaluation items. It changes pixel values only, so ``F`` and the points are those of the crop.
+        augment_on: ``worker`` crops and jitters each training item here; ``device`` returns instead of
+            ``img1``/``img2`` the two uint8 views ``src1``, ``src2`` ``(S, S, 3)``, ``crop_xy`` ``(2,)`` and the
+            jitter draws ``jitter`` ``(2, 3)``, drawn in the same order, rendered batched on the training device
+            by :class:`geo_transfer.data.device_augment.FundamentalDeviceAugment` (every other key, the geometry,
+            is computed here on both paths; evaluation items are always rendered here).
     """
 
     def __init__(
@@ -195,7 +207,9 @@ class FundamentalPairDataset(Dataset):
         std: Sequence[float] = (0.229, 0.224, 0.225),
         eval_seed: int = 1234,
         jitter: Jitter | None = None,
+        augment_on: str = "worker",
     ) -> None:
+        self.augment_on = check_augment_on(augment_on)
         if len(records) != len(points):
             raise ValueError(f"{len(records)} pair records but {len(points)} point sets")
         if images.ndim != 4 or images.shape[1] != images.shape[2] or images.shape[3] != 3:
@@ -205,6 +219,8 @@ class FundamentalPairDataset(Dataset):
         self.train, self.random_crop, self.crop_size = train, random_crop, crop_size
         self.mean, self.std, self.eval_seed = tuple(mean), tuple(std), eval_seed
         self.jitter = jitter
+        self.device_augment = FundamentalDeviceAugment(crop_size, self.mean, self.std,
+                                                       jitter.blur_kernel if jitter else None, jitter is not None)
         crop_origin(self.size, crop_size, None)  # rejects crop_size > image_size now rather than in a worker
         self.crop_seed: int | None = None  # evaluation: None = centre crops; a seed = seeded random crops
 
@@ -226,17 +242,23 @@ class FundamentalPairDataset(Dataset):
         A1, A2 = pair_maps(rec, self.size, x0, y0)
         F = normalize_fundamental(transform_fundamental(torch.from_numpy(rec.F), A1, A2), strict=True)
         c = self.crop_size
-        img1 = np.asarray(self.images[rec.index1][y0 : y0 + c, x0 : x0 + c])
-        img2 = np.asarray(self.images[rec.index2][y0 : y0 + c, x0 : x0 + c])
-        if self.train and self.jitter is not None:
-            img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
+        if self.train and self.augment_on == "device":
+            # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
+            images = {"src1": source_tensor(self.images[rec.index1]), "src2": source_tensor(self.images[rec.index2]),
+                      "crop_xy": torch.tensor([x0, y0]), "jitter": jitter_params(self.jitter, rng),
+                      BATCH_KEY: self.device_augment}
+        else:
+            img1 = np.asarray(self.images[rec.index1][y0 : y0 + c, x0 : x0 + c])
+            img2 = np.asarray(self.images[rec.index2][y0 : y0 + c, x0 : x0 + c])
+            if self.train and self.jitter is not None:
+                img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
+            images = {"img1": to_tensor(img1, self.mean, self.std), "img2": to_tensor(img2, self.mean, self.std)}
         src1, src2 = self.points[i]
         pts1 = transform_points(A1, torch.as_tensor(np.asarray(src1), dtype=torch.float64).reshape(-1, 2))
         pts2 = transform_points(A2, torch.as_tensor(np.asarray(src2), dtype=torch.float64).reshape(-1, 2))
         keep = points_in_crop(pts1, pts2, c)
         item = {
-            "img1": to_tensor(img1, self.mean, self.std),
-            "img2": to_tensor(img2, self.mean, self.std),
+            **images,
             "F": F.float(),
             "pts1": pts1[keep].float(),
             "pts2": pts2[keep].float(),
@@ -353,6 +375,8 @@ class FundamentalDataModule(PairDataModule):
         correspondences: keyword arguments of :class:`~geo_transfer.data.correspondences.CorrespondenceConfig`.
         crop: crop of training items, ``random`` or ``center`` (evaluation is always centred).
         jitter: keyword arguments of :class:`~geo_transfer.data.images.Jitter` for training items, or ``None``.
+        augment_on: where training items are cropped and jittered, ``worker`` or ``device``; see
+            :class:`FundamentalPairDataset`.
         subset_mode: how the ``n`` training pairs are taken from the split's part of the pool:
             ``window`` (the authors'): one contiguous window of frames per sequence, its length proportional
             to the sequence, growing from the head / middle / tail of the part
@@ -378,9 +402,11 @@ class FundamentalDataModule(PairDataModule):
         crop: str = "random",
         jitter: dict | None = None,
         subset_mode: str = "window",
+        augment_on: str = "worker",
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
+        self.augment_on = check_augment_on(augment_on)
         self.jitter = Jitter.from_config(jitter)
         if subset_mode not in SUBSET_MODES:
             raise ValueError(f"data.subset_mode={subset_mode!r}: expected one of {SUBSET_MODES}")
@@ -595,6 +621,7 @@ class FundamentalDataModule(PairDataModule):
             std=self.std,
             eval_seed=self.eval_seed + (0 if stage == "val" else 1),
             jitter=self.jitter if stage == "train" else None,
+            augment_on=self.augment_on,
         )
 
     def describe(self) -> dict[str, Any]:

@@ -405,7 +405,7 @@ def build_planar_scene_datasets(dm) -> tuple[FundamentalPairDataset, Fundamental
 
     Reads from ``dm``: ``groups`` (photo names per stage), ``scene`` (overrides of :class:`PlanarSceneConfig`),
     ``n``, ``split``, ``n_splits``, ``subset_seed`` (few-shot subsets of the training pool: disjoint random parts,
-    nested across ``n``), ``eval_seed``, ``image_size``, ``crop_size``, ``mean``, ``std``, ``cache_dir``.
+    nested across ``n``), ``eval_seed``, ``image_size``, ``crop_size``, ``mean``, ``std``, ``cache_dir``, ``augment_on``.
     Items have exactly the keys of the KITTI and FlyingThings3D items.
     """
     cfg = PlanarSceneConfig.from_dict(dm.scene)
@@ -450,6 +450,7 @@ def build_planar_scene_datasets(dm) -> tuple[FundamentalPairDataset, Fundamental
                 mean=dm.mean,
                 std=dm.std,
                 eval_seed=dm.eval_seed + STAGES.index(stage),
+                augment_on=dm.augment_on,
             )
         )
     return tuple(datasets)

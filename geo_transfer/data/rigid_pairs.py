@@ -14,7 +14,13 @@ import torch
 from torch.utils.data import Dataset
 
 from geo_transfer.data.base import PairDataModule, crop_origin, eval_crop_rng, item_rng
-from geo_transfer.data.device_augment import BATCH_KEY, RigidDeviceAugment, check_augment_on, source_tensor
+from geo_transfer.data.device_augment import (
+    BATCH_KEY,
+    RigidDeviceAugment,
+    check_augment_on,
+    jitter_params,
+    source_tensor,
+)
 from geo_transfer.data.images import Jitter, build_image_array, to_tensor
 from geo_transfer.data.subsets import few_shot_subset, random_parts
 from geo_transfer.geometry.rigid import image_center, normalize_rigid, rigid_matrix
@@ -95,11 +101,10 @@ class RigidPairDataset(Dataset):
         meta = {"source": name, "crop_xy": (x0, y0), "index": i}
         if self.train and self.augment_on == "device":
             # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
-            params = [self.jitter.draw(rng) for _ in range(2)] if self.jitter is not None else [(1.0, 1.0, 0.0)] * 2
             return {
                 "src": source_tensor(src),
                 "crop_xy": torch.tensor([x0, y0]),
-                "jitter": torch.tensor(np.array(params, dtype=np.float64), dtype=torch.float32),
+                "jitter": jitter_params(self.jitter, rng),
                 "target": target,
                 "angle_deg": angle.float(),
                 "shift_px": shift.float(),

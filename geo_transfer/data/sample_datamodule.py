@@ -76,8 +76,6 @@ class SampleDataModule(RigidDataModule):
                 shared = set(groups[a]) & set(groups[b]) if a < b else set()
                 if shared:
                     raise ValueError(f"data=sample: photos {sorted(shared)} are in both {a}_photos and {b}_photos")
-        if task == "fmatrix" and self.augment_on == "device":
-            raise ValueError("data.augment_on=device renders rigid pairs only; task=fmatrix needs data.augment_on=worker")
         self.task, self.groups = task, groups
         self.photo_size, self.tile_stride, self.scene = photo_size, tile_stride, dict(scene or {})
 

@@ -14,7 +14,6 @@ import torch
 from torch import Tensor
 from torchmetrics import MeanMetric
 
-from geo_transfer.data.device_augment import apply_device_augment
 from geo_transfer.models.backbones import create_backbone
 from geo_transfer.models.encoder import PairEncoder
 from geo_transfer.models.tasks import make_task
@@ -105,10 +104,6 @@ class GeoTransferModule(L.LightningModule):
             "trainable": sum(p.numel() for p in self.parameters() if p.requires_grad),
             "total": sum(p.numel() for p in self.parameters()),
         }
-
-    def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
-        # data.augment_on=device: the batch holds uint8 sources and per-item parameters; render it here, on the device.
-        return apply_device_augment(batch)
 
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
         pred = self(batch["img1"], batch["img2"])
