@@ -1,9 +1,11 @@
 """Throughput benchmark: where does the time of a training step go?
 
 Prints, from one run on this machine:
-  (0) per-worker loader pairs/s of the rigid task, batched augmentation on the device (``data.augment_on=device``:
-      the worker only reads the uint8 source and draws the item's parameters) beside the per-item path
-      (``augment_on=worker``: crop, warp and jitter in the worker), and the device's batched render rate;
+  (0) per-worker loader pairs/s of both tasks, batched augmentation on the device (``data.augment_on=device``:
+      the worker only reads the uint8 sources and draws the item's parameters) beside the per-item path
+      (``augment_on=worker``: crop, warp and jitter in the worker), and the device's batched render rate:
+      rigid on ``data=sample``, F on the planar scenes (which have no jitter) and, if the slice is there, on
+      KITTI sequence 01 with the authors' jitter (an F item's geometry stays in the worker on both paths);
   (a) data-loader pairs/s against training-step pairs/s, per backbone (random init);
   (b) Lightning's training step against a bare PyTorch loop over the same model and batches;
   (c) for the F task: correspondence-cache build time, loader pairs/s with the cache against
@@ -32,6 +34,7 @@ import os
 import statistics
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -54,6 +57,7 @@ PHOTOS = dict(
 
 
 def sample_datamodule(task: str, batch_size: int, num_workers: int, **kw) -> SampleDataModule:
+    """Set up ``data=sample`` for ``task`` with the benchmark's photos and jitter (the planar F scenes have none)."""
     dm = SampleDataModule(task=task, batch_size=batch_size, num_workers=num_workers, n_splits=1, tile_stride=32,
                           jitter=dict(brightness=0.2, contrast=0.2, blur_prob=0.5), **PHOTOS, **kw)
     dm.setup()
@@ -77,7 +81,7 @@ def loader_pairs_per_s(dm, n_batches: int) -> float:
     t, n, k = time.perf_counter(), 0, 0
     while k < n_batches:
         for b in it:
-            n, k = n + len(b["target"]), k + 1
+            n, k = n + len(b["meta"]), k + 1
             if k == n_batches:
                 break
         else:
@@ -166,23 +170,30 @@ def bench_fmatrix(batch_size: int, steps: int) -> None:
           f"{med(loss_t) * 1e3:.2f} ms = {100 * med(loss_t) / med(total):.2f}% of the step")
 
 
+def kitti_datamodule(kitti_root: Path, batch_size: int, num_workers: int, *, cache_dir: str, **kw):
+    """Set up frames 0-20 of KITTI sequence 01 (the shared slice) as train, val and test, in one few-shot part."""
+    from geo_transfer.data.kitti_datamodule import KittiDataModule
+
+    dm = KittiDataModule(root=str(kitti_root), train_sequences=["01"], val_sequences=["01"], test_sequences=["01"],
+                         frame_range=[0, 21], n_splits=1, batch_size=batch_size, num_workers=num_workers,
+                         cache_dir=cache_dir, **kw)
+    dm.setup()
+    return dm
+
+
 def bench_correspondences(kitti_root: Path, n_items: int) -> None:
     """Cache build time per 1,000 frames and cached vs per-item SIFT loader speed on a KITTI slice."""
     import tempfile
 
-    from geo_transfer.data.kitti_datamodule import KittiDataModule
-
-    def dm(cache_dir: str, cache: bool, pairing: str) -> KittiDataModule:
-        return KittiDataModule(root=str(kitti_root), train_sequences=["01"], val_sequences=["01"],
-                               test_sequences=["01"], frame_range=[0, 21], pairing=pairing, n_splits=1,
-                               num_workers=0, cache_dir=cache_dir, correspondences=dict(cache=cache))
+    def dm(cache_dir: str, cache: bool, pairing: str):
+        return kitti_datamodule(kitti_root, 8, 0, cache_dir=cache_dir, pairing=pairing,
+                                correspondences=dict(cache=cache))
 
     torch.set_num_threads(1)  # as inside DataLoader workers
     for pairing in ("stereo", "sequential"):
         with tempfile.TemporaryDirectory() as tmp:
             t = time.perf_counter()
             cached = dm(tmp, True, pairing)
-            cached.setup()
             build = time.perf_counter() - t
             frames = 21
             ds = cached.train_set
@@ -192,7 +203,6 @@ def bench_correspondences(kitti_root: Path, n_items: int) -> None:
                 ds[i]
             per_cached = (time.perf_counter() - t) / n
             live = dm(tmp, False, pairing)
-            live.setup()
             t = time.perf_counter()
             for i in range(n):
                 live.train_set[i]
@@ -203,19 +213,36 @@ def bench_correspondences(kitti_root: Path, n_items: int) -> None:
     torch.set_num_threads(os.cpu_count() or 1)
 
 
-def bench_loader_paths(batch_size: int, n_batches: int, device: torch.device) -> float:
-    """(0): one worker's pairs/s on each augmentation path, side by side; returns the ratio batched / per-item."""
-    rates = {}
-    for path, n in (("worker", n_batches), ("device", 4 * n_batches)):  # the fast path: more batches, as long a timing
-        rates[path] = loader_pairs_per_s(sample_datamodule("rigid", batch_size, 1, augment_on=path), n)
-    dm = sample_datamodule("rigid", batch_size, 0, augment_on="device")
-    raw = [move(b, device) for b in batches(dm, max(2, n_batches // 2))]
-    render = render_pairs_per_s(raw, device)
-    ratio = rates["device"] / rates["worker"]
-    print(f"rigid loader, 1 worker, batch {batch_size}: per-item (augment_on=worker) {rates['worker']:8.1f} pairs/s, "
-          f"batched (augment_on=device) {rates['device']:8.1f} pairs/s = {ratio:5.1f}x; batched render on "
-          f"{device.type}: {render:8.1f} pairs/s")
-    return ratio
+AUTHORS_JITTER = dict(brightness=0.3, contrast=0.3, blur_prob=1.0, blur_sigma=[0.1, 0.35], blur_kernel=3)
+
+
+def bench_loader_paths(batch_size: int, n_batches: int, device: torch.device,
+                       kitti_root: Path | None = None) -> dict[str, float]:
+    """(0): one worker's pairs/s on each augmentation path, side by side, per task and data; returns
+    ``{case: batched / per-item}``."""
+    import tempfile
+
+    ratios = {}
+    with tempfile.TemporaryDirectory() as tmp:  # images decoded (scenes rendered) once, for both paths
+        cases = {
+            "rigid, data=sample": partial(sample_datamodule, "rigid", cache_dir=tmp),
+            "fmatrix, planar scenes": partial(sample_datamodule, "fmatrix", cache_dir=tmp,
+                                              scene=dict(train_scenes=8 * batch_size)),
+        }
+        if kitti_root is not None:
+            cases["fmatrix, KITTI 01, jitter"] = partial(kitti_datamodule, kitti_root, cache_dir=tmp,
+                                                         jitter=AUTHORS_JITTER)
+        for case, make in cases.items():
+            rates = {}
+            for path, n in (("worker", n_batches), ("device", 4 * n_batches)):  # the fast path: more batches
+                rates[path] = loader_pairs_per_s(make(batch_size, 1, augment_on=path), n)
+            raw = [move(b, device) for b in batches(make(batch_size, 0, augment_on="device"), max(2, n_batches // 2))]
+            render = render_pairs_per_s(raw, device)
+            ratios[case] = rates["device"] / rates["worker"]
+            print(f"{case:<26} loader, 1 worker, batch {batch_size}: per-item (augment_on=worker) "
+                  f"{rates['worker']:8.1f} pairs/s, batched (augment_on=device) {rates['device']:8.1f} pairs/s = "
+                  f"{ratios[case]:5.1f}x; batched render on {device.type}: {render:8.1f} pairs/s")
+    return ratios
 
 
 def move(batch: dict, device: torch.device) -> dict:
@@ -235,7 +262,7 @@ def render_pairs_per_s(raw: list[dict], device: torch.device) -> float:
     for b in raw:
         apply_device_augment(dict(b))
     sync(device)
-    return sum(len(b["src"]) for b in raw) / (time.perf_counter() - t)
+    return sum(len(b["crop_xy"]) for b in raw) / (time.perf_counter() - t)
 
 
 def matmul_flops_per_s(device: torch.device, reps: int = 10) -> tuple[float, str]:
@@ -358,8 +385,9 @@ def main() -> None:
         args.json.write_text(json.dumps(table, indent=1) + "\n")
         print(f"wrote {args.json} (python -m geo_transfer.sweeps plan experiment=<grid> --throughput {args.json})")
         return
-    print("(0) rigid loader per worker: batched augmentation on the device vs per item in the worker")
-    bench_loader_paths(args.loader_batch_size, 8, torch.device(args.device))
+    print("(0) loader per worker: batched augmentation on the device vs per item in the worker")
+    kitti = args.shared_data / "kitti_odometry"
+    bench_loader_paths(args.loader_batch_size, 8, torch.device(args.device), kitti if kitti.is_dir() else None)
     print("(a, b) rigid task on data=sample, random init")
     sizes = args.batch_size or [16 if name.startswith("tiny") else 4 for name in args.backbones]
     if len(sizes) == 1:

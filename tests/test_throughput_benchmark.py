@@ -40,3 +40,20 @@ def test_gpu_table_on_cpu_writes_what_the_plan_reads(tmp_path, capsys):
                       "--throughput", str(out)]) == 0
     text = capsys.readouterr().out
     assert f"{4000 * 8 / pace['tiny_vit'] / 3600:.1f} GPU-hours of training" in text
+
+
+def test_loader_paths_run_for_both_tasks_through_a_worker(capsys):
+    """(0) of the benchmark: each path's loader through one worker process, for rigid and F pairs alike."""
+    import importlib.util
+
+    import torch
+
+    spec = importlib.util.spec_from_file_location("throughput", ROOT / "benchmarks" / "throughput.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    ratios = bench.bench_loader_paths(2, 2, torch.device("cpu"))
+    assert set(ratios) == {"rigid, data=sample", "fmatrix, planar scenes"}
+    assert all(r > 0 for r in ratios.values())
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and all("per-item (augment_on=worker)" in x and "batched (augment_on=device)" in x
+                                   for x in lines)
