@@ -203,3 +203,22 @@ def test_training_on_the_device_path_is_reproducible(tmp_path):
     runs = [train(compose([*FAST_RIGID, *short, "seed=3"], tmp_path / str(i)))["test"] for i in range(2)]
     assert runs[0] == runs[1]
     assert runs[0]["shift_l2_px"] > 0
+
+
+@pytest.mark.slow
+def test_fmatrix_device_path_trains_on_two_ddp_ranks(tmp_path):
+    """Under DDP every rank's data module renders its own batches (Lightning calls its hook on each rank)."""
+    import json
+
+    from test_ddp import _run
+
+    from conftest import FAST_COMMON
+
+    run = tmp_path / "ddp"
+    _run("train.py", ["task=fmatrix", "data=sample", *FAST_COMMON, "+data.scene.train_scenes=8",
+                      "+data.scene.val_scenes=4", "+data.scene.test_scenes=4", "trainer.max_steps=2",
+                      "trainer.val_check_interval=2", "trainer=ddp_cpu", "data.augment_on=device",
+                      f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={run}"])
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["test"]["sed"] > 0
+    assert (run / "train_ddp_process_1.log").is_file()  # the second rank trained too
