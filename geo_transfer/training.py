@@ -26,8 +26,8 @@ from geo_transfer.checkpoints import CONFIG_KEY, REQUESTED_KEY, AtomicCheckpoint
 from geo_transfer.errors import ConfigError, GeoTransferError
 from geo_transfer.models.backbones import weights_record
 from geo_transfer.models.module import GeoTransferModule
-from geo_transfer.tensorboard import ValPanels
 from geo_transfer.runs import FailureRecord, RunRecord
+from geo_transfer.tensorboard import ValPanels
 
 log = logging.getLogger(__name__)
 

@@ -31,6 +31,13 @@ from torch.utils.data import Dataset
 
 from geo_transfer.data.base import crop_origin, eval_crop_rng, item_rng
 from geo_transfer.data.correspondences import Points
+from geo_transfer.data.device_augment import (
+    BATCH_KEY,
+    FundamentalDeviceAugment,
+    check_augment_on,
+    jitter_params,
+    source_tensor,
+)
 from geo_transfer.data.images import Jitter, to_tensor
 from geo_transfer.geometry.fundamental import normalize_fundamental, transform_fundamental
 from geo_transfer.geometry.image_transforms import crop_matrix, resize_matrix, transform_points
@@ -108,6 +115,11 @@ class FundamentalPairDataset(Dataset):
         eval_seed: seed of evaluation items (only used by random choices; crops of evaluation items are centred).
         jitter: photometric augmentation of training items (each view independently); never applied to
             evaluation items. It changes pixel values only, so ``F`` and the points are those of the crop.
+        augment_on: ``worker`` crops and jitters each training item here; ``device`` returns instead of
+            ``img1``/``img2`` the two uint8 views ``src1``, ``src2`` ``(S, S, 3)``, ``crop_xy`` ``(2,)`` and the
+            jitter draws ``jitter`` ``(2, 3)``, drawn in the same order, rendered batched on the training device
+            by :class:`geo_transfer.data.device_augment.FundamentalDeviceAugment` (every other key, the geometry,
+            is computed here on both paths; evaluation items are always rendered here).
     """
 
     def __init__(
@@ -123,7 +135,9 @@ class FundamentalPairDataset(Dataset):
         std: Sequence[float] = (0.229, 0.224, 0.225),
         eval_seed: int = 1234,
         jitter: Jitter | None = None,
+        augment_on: str = "worker",
     ) -> None:
+        self.augment_on = check_augment_on(augment_on)
         if len(records) != len(points):
             raise ValueError(f"{len(records)} pair records but {len(points)} point sets")
         if images.ndim != 4 or images.shape[1] != images.shape[2] or images.shape[3] != 3:
@@ -133,6 +147,8 @@ class FundamentalPairDataset(Dataset):
         self.train, self.random_crop, self.crop_size = train, random_crop, crop_size
         self.mean, self.std, self.eval_seed = tuple(mean), tuple(std), eval_seed
         self.jitter = jitter
+        self.device_augment = FundamentalDeviceAugment(crop_size, self.mean, self.std,
+                                                       jitter.blur_kernel if jitter else None, jitter is not None)
         crop_origin(self.size, crop_size, None)  # rejects crop_size > image_size now rather than in a worker
         self.crop_seed: int | None = None  # evaluation: None = centre crops; a seed = seeded random crops
 
@@ -154,17 +170,23 @@ class FundamentalPairDataset(Dataset):
         A1, A2 = pair_maps(rec, self.size, x0, y0)
         F = normalize_fundamental(transform_fundamental(torch.from_numpy(rec.F), A1, A2), strict=True)
         c = self.crop_size
-        img1 = np.asarray(self.images[rec.index1][y0 : y0 + c, x0 : x0 + c])
-        img2 = np.asarray(self.images[rec.index2][y0 : y0 + c, x0 : x0 + c])
-        if self.train and self.jitter is not None:
-            img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
+        if self.train and self.augment_on == "device":
+            # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
+            images = {"src1": source_tensor(self.images[rec.index1]), "src2": source_tensor(self.images[rec.index2]),
+                      "crop_xy": torch.tensor([x0, y0]), "jitter": jitter_params(self.jitter, rng),
+                      BATCH_KEY: self.device_augment}
+        else:
+            img1 = np.asarray(self.images[rec.index1][y0 : y0 + c, x0 : x0 + c])
+            img2 = np.asarray(self.images[rec.index2][y0 : y0 + c, x0 : x0 + c])
+            if self.train and self.jitter is not None:
+                img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
+            images = {"img1": to_tensor(img1, self.mean, self.std), "img2": to_tensor(img2, self.mean, self.std)}
         src1, src2 = self.points[i]
         pts1 = transform_points(A1, torch.as_tensor(np.asarray(src1), dtype=torch.float64).reshape(-1, 2))
         pts2 = transform_points(A2, torch.as_tensor(np.asarray(src2), dtype=torch.float64).reshape(-1, 2))
         keep = points_in_crop(pts1, pts2, c)
         item = {
-            "img1": to_tensor(img1, self.mean, self.std),
-            "img2": to_tensor(img2, self.mean, self.std),
+            **images,
             "F": F.float(),
             "pts1": pts1[keep].float(),
             "pts2": pts2[keep].float(),

@@ -26,6 +26,7 @@ from geo_transfer.data.correspondences import (
     PointRequest,
     Points,
 )
+from geo_transfer.data.device_augment import check_augment_on
 from geo_transfer.data.fmatrix_dataset import FundamentalPairDataset, PairRecord
 from geo_transfer.data.images import Jitter, build_image_array, read_image, read_image_size
 from geo_transfer.data.subsets import SUBSET_MODES, contiguous_parts
@@ -167,6 +168,8 @@ class FundamentalDataModule(PairDataModule):
         correspondences: keyword arguments of :class:`~geo_transfer.data.correspondences.CorrespondenceConfig`.
         crop: crop of training items, ``random`` or ``center`` (evaluation is always centred).
         jitter: keyword arguments of :class:`~geo_transfer.data.images.Jitter` for training items, or ``None``.
+        augment_on: where training items are cropped and jittered, ``worker`` or ``device``; see
+            :class:`~geo_transfer.data.fmatrix_dataset.FundamentalPairDataset`.
         subset_mode: how the ``n`` training pairs are taken from the split's part of the pool:
             ``window`` (the authors'): one contiguous window of frames per sequence, its length proportional
             to the sequence, growing from the head / middle / tail of the part
@@ -192,9 +195,11 @@ class FundamentalDataModule(PairDataModule):
         crop: str = "random",
         jitter: dict | None = None,
         subset_mode: str = "window",
+        augment_on: str = "worker",
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
+        self.augment_on = check_augment_on(augment_on)
         self.jitter = Jitter.from_config(jitter)
         if subset_mode not in SUBSET_MODES:
             raise ValueError(f"data.subset_mode={subset_mode!r}: expected one of {SUBSET_MODES}")
@@ -406,6 +411,7 @@ class FundamentalDataModule(PairDataModule):
             std=self.std,
             eval_seed=self.eval_seed + (0 if stage == "val" else 1),
             jitter=self.jitter if stage == "train" else None,
+            augment_on=self.augment_on,
         )
 
     def describe(self) -> dict[str, Any]:

@@ -37,7 +37,7 @@ class PlanarDataModule(PairDataModule):
     Args (beyond :class:`~geo_transfer.data.base.PairDataModule`):
         train_photos, val_photos, test_photos: disjoint lists of ``skimage.data`` names texturing each stage.
         scene: overrides of the :class:`~geo_transfer.data.planar_scenes.PlanarSceneConfig` defaults.
-        augment_on: ``worker`` only (the device path renders rigid pairs).
+        augment_on: ``worker`` or ``device``: where training items are cropped (see :class:`FundamentalPairDataset`).
         The keys of :data:`RIGID_ONLY_KEYS` are accepted and not used.
     """
 
@@ -57,9 +57,7 @@ class PlanarDataModule(PairDataModule):
             kwargs.pop(key, None)
         super().__init__(**kwargs)
         self.groups = photo_groups(train_photos, val_photos, test_photos)
-        if check_augment_on(augment_on) == "device":
-            raise ValueError("data.augment_on=device renders rigid pairs only; task=fmatrix needs data.augment_on=worker")
-        self.augment_on = augment_on
+        self.augment_on = check_augment_on(augment_on)
         self.scene = dict(scene or {})
 
     def build_datasets(self) -> tuple[FundamentalPairDataset, FundamentalPairDataset, FundamentalPairDataset]:
@@ -104,6 +102,7 @@ class PlanarDataModule(PairDataModule):
                     mean=self.mean,
                     std=self.std,
                     eval_seed=self.eval_seed + STAGES.index(stage),
+                    augment_on=self.augment_on,
                 )
             )
         return tuple(datasets)
