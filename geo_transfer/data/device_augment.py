@@ -205,7 +205,7 @@ class RigidDeviceAugment(DeviceAugment):
 
 
 class FundamentalDeviceAugment(DeviceAugment):
-    """Render a batch of F training pairs (:class:`geo_transfer.data.fmatrix_pairs.FundamentalPairDataset`):
+    """Render a batch of F training pairs (:class:`geo_transfer.data.fmatrix_dataset.FundamentalPairDataset`):
     the same crop window in both views, then each view's jitter; the F, points and cameras of the crop come
     from the worker unchanged.
 
