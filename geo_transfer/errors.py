@@ -23,3 +23,15 @@ class DataError(GeoTransferError):
 
 class CheckpointError(GeoTransferError):
     """A checkpoint that is missing, truncated, empty, not written by ``train.py``, or refused as unsafe."""
+
+
+class DataNotFoundError(DataError, FileNotFoundError):
+    """A data file or folder that does not exist (the message names the path and the layout expected); still a
+    ``FileNotFoundError`` for callers that catch that."""
+
+
+class DataKeyError(DataError, KeyError):
+    """An entry that a data file lacks (a frame missing from a camera file); still a ``KeyError``, as indexing a
+    mapping raises."""
+
+    __str__ = BaseException.__str__  # the message as written, not KeyError's quoted repr of it

@@ -20,6 +20,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, default_collate
 
 from geo_transfer.data.subsets import Window, subset_windows
+from geo_transfer.errors import ConfigError
 
 DEVICE_AUGMENT_KEY = "device_augment"  # see geo_transfer.data.device_augment
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -29,7 +30,7 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 def crop_origin(size: int, crop: int, rng: np.random.Generator | None) -> tuple[int, int]:
     """Top-left ``(x0, y0)`` of a ``crop`` window in a ``size`` image: random if ``rng`` is given, else centred."""
     if crop > size:
-        raise ValueError(f"crop_size={crop} is larger than image_size={size}")
+        raise ConfigError(f"crop_size={crop} is larger than image_size={size}")
     if rng is None:
         c = (size - crop) // 2
         return c, c
@@ -87,7 +88,7 @@ class TrainSampler(DistributedSampler):
         # DistributedSampler.__init__ is not called: it needs a dataset and a process group, and
         # this sampler needs neither (num_replicas and rank are given).
         if n < 1:
-            raise ValueError(f"the training set is empty (n={n}); check data.n and the data split")
+            raise ConfigError(f"the training set is empty (n={n}); check data.n and the data split")
         if not 0 <= rank < num_replicas:
             raise ValueError(f"rank={rank} is outside [0, num_replicas={num_replicas})")
         self.n, self.seed, self.num_replicas, self.rank = n, seed, num_replicas, rank

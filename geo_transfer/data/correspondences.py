@@ -36,6 +36,7 @@ import torch
 from tqdm import tqdm
 
 from geo_transfer.data.images import check_complete
+from geo_transfer.errors import ConfigError, DataError, DataNotFoundError
 from geo_transfer.geometry.epipolar import symmetric_epipolar_error
 from geo_transfer.geometry.fundamental import normalize_fundamental, transform_fundamental
 from geo_transfer.geometry.image_transforms import resize_matrix, transform_points
@@ -86,21 +87,21 @@ class CorrespondenceConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(cfg) - known)
         if unknown:
-            raise ValueError(f"data.correspondences: unknown keys {unknown}; expected some of {sorted(known)}")
+            raise ConfigError(f"data.correspondences: unknown keys {unknown}; expected some of {sorted(known)}")
         out = cls(**cfg)
         if not 0 < out.ratio <= 1:
-            raise ValueError(f"data.correspondences.ratio={out.ratio}: expected 0 < ratio <= 1")
+            raise ConfigError(f"data.correspondences.ratio={out.ratio}: expected 0 < ratio <= 1")
         if out.sed_resolution not in SED_RESOLUTIONS:
-            raise ValueError(
+            raise ConfigError(
                 f"data.correspondences.sed_resolution={out.sed_resolution!r}: expected one of {SED_RESOLUTIONS}"
             )
         if out.ratio_decay_every is not None and out.ratio_decay_every < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"data.correspondences.ratio_decay_every={out.ratio_decay_every}: expected a positive count or null"
             )
         bad_cap = out.max_points is not None and out.max_points < 1
         if out.sed_threshold <= 0 or bad_cap or out.min_points < 0 or out.n_features < 0:
-            raise ValueError(
+            raise ConfigError(
                 f"data.correspondences: expected sed_threshold > 0, max_points >= 1 (or null), min_points >= 0 and "
                 f"n_features >= 0, got {out}"
             )
@@ -132,8 +133,8 @@ def read_gray(path: str | Path) -> np.ndarray:
         check_complete(path)
     if img is None:
         if not Path(path).is_file():
-            raise FileNotFoundError(f"image not found: {path}")
-        raise ValueError(f"cannot decode image {path}: not a readable image file")
+            raise DataNotFoundError(f"image not found: {path}")
+        raise DataError(f"cannot decode image {path}: not a readable image file")
     return img
 
 

@@ -35,6 +35,7 @@ from geo_transfer.data.fmatrix_pairs import FundamentalDataModule, ViewPair, seq
 from geo_transfer.data.images import read_image_size
 from geo_transfer.data.sceneflow_io import read_sceneflow_camera_data
 from geo_transfer.data.subsets import random_parts
+from geo_transfer.errors import ConfigError, DataNotFoundError
 from geo_transfer.geometry.camera import blender_to_opencv, relative_pose
 
 LAYOUT = (
@@ -90,11 +91,11 @@ class FlyingThingsDataModule(FundamentalDataModule):
     def _frames_root(self) -> Path:
         root = Path(self.root).expanduser()
         if not root.is_dir():
-            raise FileNotFoundError(f"data.root={root} does not exist; expected {LAYOUT}")
+            raise DataNotFoundError(f"data.root={root} does not exist; expected {LAYOUT}")
         frames = root / f"frames_{self.render_pass}"
         for split in ("TRAIN", "TEST"):
             if not (frames / split).is_dir():
-                raise FileNotFoundError(f"{frames / split} does not exist; expected {LAYOUT}")
+                raise DataNotFoundError(f"{frames / split} does not exist; expected {LAYOUT}")
         return root
 
     def scenes(self, root: Path, split: str) -> list[str]:
@@ -103,10 +104,10 @@ class FlyingThingsDataModule(FundamentalDataModule):
         for letter in self.letters:
             folder = root / f"frames_{self.render_pass}" / split / letter
             if not folder.is_dir():
-                raise FileNotFoundError(f"{folder} does not exist (data.letters={self.letters}); expected {LAYOUT}")
+                raise DataNotFoundError(f"{folder} does not exist (data.letters={self.letters}); expected {LAYOUT}")
             out += [f"{letter}/{p.name}" for p in sorted(folder.iterdir()) if p.is_dir() and re.fullmatch(r"\d{4}", p.name)]
         if not out:
-            raise FileNotFoundError(f"no scenes in {root / f'frames_{self.render_pass}' / split}/{{{','.join(self.letters)}}}")
+            raise DataNotFoundError(f"no scenes in {root / f'frames_{self.render_pass}' / split}/{{{','.join(self.letters)}}}")
         return out
 
     def scene_pairs(self, root: Path, split: str, scene: str) -> list[ViewPair]:
@@ -114,14 +115,14 @@ class FlyingThingsDataModule(FundamentalDataModule):
         scene_dir = root / f"frames_{self.render_pass}" / split / scene
         left = sorted(int(p.stem) for p in (scene_dir / "left").glob("*.png") if p.stem.isdigit())
         if not left:
-            raise FileNotFoundError(f"no frames in {scene_dir / 'left'}; expected {LAYOUT}")
+            raise DataNotFoundError(f"no frames in {scene_dir / 'left'}; expected {LAYOUT}")
         image = lambda side, f: scene_dir / side / f"{f:04d}.png"  # noqa: E731
         sequence = f"{split}/{scene}"
         K = self.K
         if self.pairing == "stereo":
             missing = [image("right", f) for f in left if not image("right", f).is_file()]
             if missing:
-                raise FileNotFoundError(f"image not found: {missing[0]} (the right view of a frame in {scene_dir / 'left'})")
+                raise DataNotFoundError(f"image not found: {missing[0]} (the right view of a frame in {scene_dir / 'left'})")
             t = np.array([-self.stereo_baseline, 0.0, 0.0])
             return [
                 ViewPair(str(image("left", f)), str(image("right", f)), K, K, np.eye(3), t, sequence, f, f, "left", "right")
@@ -140,24 +141,24 @@ class FlyingThingsDataModule(FundamentalDataModule):
     def _split_train_val(self, scenes: list[str]) -> tuple[list[str], list[str]]:
         if isinstance(self.val_scenes, int):
             if not 0 < self.val_scenes < len(scenes):
-                raise ValueError(
+                raise ConfigError(
                     f"data.val_scenes={self.val_scenes}: expected 0 < val_scenes < {len(scenes)} (the TRAIN scenes found)"
                 )
             held = {scenes[i] for i in np.linspace(0, len(scenes) - 1, self.val_scenes).round().astype(int)}
         else:
             unknown = sorted(set(self.val_scenes) - set(scenes))
             if unknown:
-                raise ValueError(f"data.val_scenes: {unknown} are not TRAIN scenes of {self.root} (letters {self.letters})")
+                raise ConfigError(f"data.val_scenes: {unknown} are not TRAIN scenes of {self.root} (letters {self.letters})")
             held = set(self.val_scenes)
         train = [s for s in scenes if s not in held]
         if not train:
-            raise ValueError(f"data.val_scenes holds out all {len(scenes)} TRAIN scenes; none is left for training")
+            raise ConfigError(f"data.val_scenes holds out all {len(scenes)} TRAIN scenes; none is left for training")
         return train, [s for s in scenes if s in held]
 
     def _check_intrinsics_size(self, pairs: list[ViewPair]) -> None:
         wh = read_image_size(pairs[0].file1)
         if tuple(wh) != self.intrinsics_size:
-            raise ValueError(
+            raise ConfigError(
                 f"{pairs[0].file1} is {wh[0]}x{wh[1]} but the intrinsics (data.focal_px, data.principal_point) are "
                 f"for {self.intrinsics_size[0]}x{self.intrinsics_size[1]} images (data.intrinsics_size)"
             )

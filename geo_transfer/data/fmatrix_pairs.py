@@ -29,6 +29,7 @@ from geo_transfer.data.correspondences import (
 from geo_transfer.data.fmatrix_dataset import FundamentalPairDataset, PairRecord
 from geo_transfer.data.images import Jitter, build_image_array, read_image, read_image_size
 from geo_transfer.data.subsets import SUBSET_MODES, contiguous_parts
+from geo_transfer.errors import ConfigError, DataError
 from geo_transfer.geometry.fundamental import check_nondegenerate, fundamental_from_pose
 
 log = logging.getLogger(__name__)
@@ -89,9 +90,9 @@ def frame_gaps(frame_gap: int | Sequence[int]) -> tuple[int, ...]:
     try:
         out = tuple(int(g) for g in gaps)
     except (TypeError, ValueError):
-        raise ValueError(f"data.frame_gap={frame_gap!r}: expected a positive number of frames or a list of them") from None
+        raise ConfigError(f"data.frame_gap={frame_gap!r}: expected a positive number of frames or a list of them") from None
     if not out or min(out) < 1 or len(set(out)) != len(out):
-        raise ValueError(f"data.frame_gap={frame_gap!r}: expected positive, distinct numbers of frames")
+        raise ConfigError(f"data.frame_gap={frame_gap!r}: expected positive, distinct numbers of frames")
     return out
 
 
@@ -110,7 +111,7 @@ def evenly_spaced(n_items: int, size: int | None) -> np.ndarray:
     if size is None or size >= n_items:
         return np.arange(n_items)
     if size < 1:
-        raise ValueError(f"val_size/test_size={size}: expected a positive number of pairs, or null for all")
+        raise ConfigError(f"val_size/test_size={size}: expected a positive number of pairs, or null for all")
     return np.unique(np.linspace(0, n_items - 1, size).round().astype(np.int64))
 
 
@@ -127,7 +128,7 @@ def drop_degenerate(pairs: Sequence[ViewPair], min_baseline: float, what: str) -
         ValueError: if ``pairs`` is empty or nothing is left.
     """
     if not pairs:
-        raise ValueError(f"{what}: no image pairs found")
+        raise DataError(f"{what}: no image pairs found")
     kept = []
     for p in pairs:
         if p.baseline < min_baseline:
@@ -139,7 +140,7 @@ def drop_degenerate(pairs: Sequence[ViewPair], min_baseline: float, what: str) -
         kept.append(p)
     skipped = len(pairs) - len(kept)
     if not kept:
-        raise ValueError(
+        raise ConfigError(
             f"{what}: all {len(pairs)} pairs have a baseline under min_baseline={min_baseline:g} or a degenerate F; "
             "lower data.min_baseline, raise data.frame_gap or choose other sequences"
         )
@@ -197,12 +198,12 @@ class FundamentalDataModule(PairDataModule):
         super().__init__(**kwargs)
         self.jitter = Jitter.from_config(jitter)
         if subset_mode not in SUBSET_MODES:
-            raise ValueError(f"data.subset_mode={subset_mode!r}: expected one of {SUBSET_MODES}")
+            raise ConfigError(f"data.subset_mode={subset_mode!r}: expected one of {SUBSET_MODES}")
         self.subset_mode = subset_mode
         if pairing not in PAIRINGS:
-            raise ValueError(f"data.pairing={pairing!r}: expected one of {PAIRINGS}")
+            raise ConfigError(f"data.pairing={pairing!r}: expected one of {PAIRINGS}")
         if crop not in CROPS:
-            raise ValueError(f"data.crop={crop!r}: expected one of {CROPS}")
+            raise ConfigError(f"data.crop={crop!r}: expected one of {CROPS}")
         self.frame_gaps = frame_gaps(frame_gap)
         # One gap stays a number (as in the caches and metrics written before gap lists existed).
         frame_gap = self.frame_gaps[0] if len(self.frame_gaps) == 1 else list(self.frame_gaps)
@@ -267,7 +268,7 @@ class FundamentalDataModule(PairDataModule):
                 if f not in sizes:
                     sizes[f] = read_image_size(f)
             if sizes[p.file1] != sizes[p.file2]:
-                raise ValueError(
+                raise DataError(
                     f"the two images of a pair differ in size: {p.file1} is {sizes[p.file1][0]}x{sizes[p.file1][1]}, "
                     f"{p.file2} is {sizes[p.file2][0]}x{sizes[p.file2][1]}; both views must come from one camera setup"
                 )
@@ -312,13 +313,13 @@ class FundamentalDataModule(PairDataModule):
         self._report_no_points(stage, skipped, pos)
         if len(chosen) < want:
             if self.n not in (None, -1):
-                raise ValueError(
+                raise ConfigError(
                     f"data.n={self.n}: split {self.split} has only {len(chosen)} of its {len(order)} pairs with at "
                     f"least {self.correspondence_cfg.min_points} correspondences; use a smaller data.n, fewer "
                     "splits (data.n_splits) or a lower data.correspondences.min_points"
                 )
             if not chosen:
-                raise ValueError(f"data={self.name} train: no pair of split {self.split} has usable correspondences")
+                raise DataError(f"data={self.name} train: no pair of split {self.split} has usable correspondences")
         return chosen, requests, points
 
     def _select_windows(self, stage, pool, windows, cache, sizes):
@@ -357,7 +358,7 @@ class FundamentalDataModule(PairDataModule):
         if short and self.n not in (None, -1):
             g = short[0]
             seq = pool[int(orders[g][0])].sequence
-            raise ValueError(
+            raise ConfigError(
                 f"data.n={self.n}: the window of sequence {seq} in split {self.split} needs {quotas[g]} pairs but its "
                 f"part has only {len(taken[g])} of {lengths[g]} with at least {self.correspondence_cfg.min_points} "
                 "correspondences; use a smaller data.n, data.subset_mode=random or a lower "
@@ -365,7 +366,7 @@ class FundamentalDataModule(PairDataModule):
             )
         chosen = sorted((t for group in taken for t in group), key=lambda t: t[0])
         if not chosen:
-            raise ValueError(f"data={self.name} train: no pair of split {self.split} has usable correspondences")
+            raise DataError(f"data={self.name} train: no pair of split {self.split} has usable correspondences")
         pairs = [pool[i] for i, _, _ in chosen]
         requests = [r for _, r, _ in chosen]
         if cache is None:
@@ -382,7 +383,7 @@ class FundamentalDataModule(PairDataModule):
         keep = [i for i, pts in enumerate(points) if self._usable(pts)]
         self._report_no_points(stage, len(pairs) - len(keep), len(pairs))
         if not keep:
-            raise ValueError(f"data={self.name} {stage}: none of the {len(pairs)} pairs has usable correspondences")
+            raise DataError(f"data={self.name} {stage}: none of the {len(pairs)} pairs has usable correspondences")
         return [pairs[i] for i in keep], [requests[i] for i in keep], [points[i] for i in keep]
 
     def _dataset(self, stage, pairs, requests, points) -> FundamentalPairDataset:

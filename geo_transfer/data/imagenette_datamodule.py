@@ -14,6 +14,7 @@ import numpy as np
 
 from geo_transfer.data.images import list_images, read_image
 from geo_transfer.data.rigid_pairs import RigidDataModule
+from geo_transfer.errors import ConfigError, DataNotFoundError
 
 LAYOUT = "<root>/{train,val}/<wnid>/*.JPEG (the imagenette2 layout)"
 
@@ -22,7 +23,7 @@ def find_imagenette_root(root: str | Path) -> Path:
     """The folder holding ``train/`` and ``val/``: ``root`` itself or torchvision's ``root/imagenette2*``."""
     root = Path(root).expanduser()
     if not root.is_dir():
-        raise FileNotFoundError(
+        raise DataNotFoundError(
             f"data.root={root} does not exist; expected {LAYOUT}. "
             "Point data.root at an extracted imagenette2 folder, or set data.download=true (needs the internet)."
         )
@@ -30,7 +31,7 @@ def find_imagenette_root(root: str | Path) -> Path:
     for c in candidates:
         if (c / "train").is_dir() and (c / "val").is_dir():
             return c
-    raise FileNotFoundError(f"data.root={root} has no train/ and val/ folders; expected {LAYOUT}")
+    raise DataNotFoundError(f"data.root={root} has no train/ and val/ folders; expected {LAYOUT}")
 
 
 def class_images(folder: Path) -> list[Path]:
@@ -38,7 +39,7 @@ def class_images(folder: Path) -> list[Path]:
     classes = sorted(p for p in folder.iterdir() if p.is_dir())
     files = [f for c in classes for f in list_images(c)]
     if not files:
-        raise FileNotFoundError(f"no images found in {folder}/<class>/; expected {LAYOUT}")
+        raise DataNotFoundError(f"no images found in {folder}/<class>/; expected {LAYOUT}")
     return files
 
 
@@ -75,7 +76,7 @@ class ImagenetteDataModule(RigidDataModule):
         train = class_images(root / "train")
         held_out = class_images(root / "val")
         if self.val_size >= len(held_out):
-            raise ValueError(
+            raise ConfigError(
                 f"data.val_size={self.val_size} leaves no test images: {root / 'val'} has {len(held_out)} images"
             )
         perm = np.random.default_rng([self.eval_seed, 7]).permutation(len(held_out))

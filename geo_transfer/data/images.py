@@ -21,7 +21,7 @@ import torch
 from PIL import Image
 from torch import Tensor
 
-from geo_transfer.errors import DataError
+from geo_transfer.errors import ConfigError, DataError, DataNotFoundError
 
 log = logging.getLogger(__name__)
 
@@ -44,9 +44,9 @@ class Jitter:
 
     def __post_init__(self) -> None:
         if self.blur_kernel is not None and (self.blur_kernel < 1 or self.blur_kernel % 2 == 0):
-            raise ValueError(f"data.jitter.blur_kernel={self.blur_kernel}: expected an odd positive size, or null")
+            raise ConfigError(f"data.jitter.blur_kernel={self.blur_kernel}: expected an odd positive size, or null")
         if not 0 <= self.blur_prob <= 1 or len(self.blur_sigma) != 2 or not 0 < self.blur_sigma[0] <= self.blur_sigma[1]:
-            raise ValueError(
+            raise ConfigError(
                 f"data.jitter: expected 0 <= blur_prob <= 1 and blur_sigma = [lo, hi] with 0 < lo <= hi, got "
                 f"blur_prob={self.blur_prob}, blur_sigma={list(self.blur_sigma)}"
             )
@@ -59,7 +59,7 @@ class Jitter:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(cfg) - known)
         if unknown:
-            raise ValueError(f"data.jitter: unknown keys {unknown}; expected some of {sorted(known)}")
+            raise ConfigError(f"data.jitter: unknown keys {unknown}; expected some of {sorted(known)}")
         return cls(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in dict(cfg).items()})
 
     def draw(self, rng: np.random.Generator) -> tuple[float, float, float]:
@@ -102,7 +102,7 @@ def read_image(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"image not found: {path}")
+        raise DataNotFoundError(f"image not found: {path}")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise DataError(f"cannot decode image {path}: not a readable image file")
@@ -114,12 +114,12 @@ def read_image_size(path: str | Path) -> tuple[int, int]:
     """``(W, H)`` of an image file from its header, without decoding the pixels."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"image not found: {path}")
+        raise DataNotFoundError(f"image not found: {path}")
     try:
         with Image.open(path) as im:
             return im.size
     except OSError as e:
-        raise ValueError(f"cannot read the image header of {path}: {e}") from None
+        raise DataError(f"cannot read the image header of {path}: {e}") from None
 
 
 def check_complete(path: str | Path) -> None:
@@ -147,13 +147,13 @@ def as_rgb_uint8(img: np.ndarray, name: str = "image") -> np.ndarray:
     if img.dtype == bool:
         img = img.astype(np.uint8) * 255
     if img.dtype != np.uint8:
-        raise ValueError(f"{name}: expected uint8 pixels, got {img.dtype}")
+        raise DataError(f"{name}: expected uint8 pixels, got {img.dtype}")
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=-1)
     elif img.ndim == 3 and img.shape[2] == 4:
         img = img[..., :3]
     if img.ndim != 3 or img.shape[2] != 3:
-        raise ValueError(f"{name}: expected an (H, W), (H, W, 3) or (H, W, 4) image, got shape {img.shape}")
+        raise DataError(f"{name}: expected an (H, W), (H, W, 3) or (H, W, 4) image, got shape {img.shape}")
     return np.ascontiguousarray(img)
 
 

@@ -30,6 +30,7 @@ import torch
 
 from geo_transfer.data.fmatrix_pairs import FundamentalDataModule, ViewPair, sequential_frame_pairs
 from geo_transfer.data.kitti_io import read_kitti_calib, read_kitti_poses, read_kitti_times
+from geo_transfer.errors import ConfigError, DataError, DataNotFoundError
 from geo_transfer.geometry.camera import decompose_projection, pose_to_matrix, relative_pose
 
 LAYOUT = (
@@ -41,7 +42,7 @@ LAYOUT = (
 def kitti_camera(calib: dict[str, np.ndarray], name: str, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(K, R, t)`` of projection matrix ``name`` (``"P0"``..``"P3"``) of a calib file: P ∝ K [R | t]."""
     if name not in calib:
-        raise ValueError(f"{path} has no {name} line; it has {sorted(calib)}, expected P0, P1, P2, P3 and Tr")
+        raise DataError(f"{path} has no {name} line; it has {sorted(calib)}, expected P0, P1, P2, P3 and Tr")
     K, R, t = decompose_projection(torch.from_numpy(calib[name]))
     return K.numpy(), R.numpy(), t.numpy()
 
@@ -88,7 +89,7 @@ class KittiDataModule(FundamentalDataModule):
             "test": [self._sequence_name(s) for s in test_sequences],
         }
         if frame_range is not None and (len(frame_range) != 2 or not 0 <= frame_range[0] < frame_range[1]):
-            raise ValueError(f"data.frame_range={list(frame_range)}: expected [start, stop) with 0 <= start < stop")
+            raise ConfigError(f"data.frame_range={list(frame_range)}: expected [start, stop) with 0 <= start < stop")
         self.frame_range = None if frame_range is None else (int(frame_range[0]), int(frame_range[1]))
 
     @staticmethod
@@ -96,15 +97,15 @@ class KittiDataModule(FundamentalDataModule):
         # YAML reads an unquoted 00 as the integer 0; KITTI names are always two digits.
         name = f"{seq:02d}" if isinstance(seq, int) else str(seq)
         if not re.fullmatch(r"\d{2}", name):
-            raise ValueError(f"KITTI sequence {seq!r}: expected a two-digit name such as '00'")
+            raise ConfigError(f"KITTI sequence {seq!r}: expected a two-digit name such as '00'")
         return name
 
     def _root(self) -> Path:
         root = Path(self.root).expanduser()
         if not root.is_dir():
-            raise FileNotFoundError(f"data.root={root} does not exist; expected {LAYOUT}")
+            raise DataNotFoundError(f"data.root={root} does not exist; expected {LAYOUT}")
         if not (root / "sequences").is_dir():
-            raise FileNotFoundError(f"data.root={root} has no sequences/ folder; expected {LAYOUT}")
+            raise DataNotFoundError(f"data.root={root} has no sequences/ folder; expected {LAYOUT}")
         return root
 
     def frames(self, root: Path, seq: str) -> tuple[int, str]:
@@ -115,26 +116,26 @@ class KittiDataModule(FundamentalDataModule):
             return len(read_kitti_times(times)), str(times)
         images = sorted((seq_dir / "image_0").glob("*.png"))
         if not images:
-            raise FileNotFoundError(f"no images in {seq_dir / 'image_0'}; expected {LAYOUT}")
+            raise DataNotFoundError(f"no images in {seq_dir / 'image_0'}; expected {LAYOUT}")
         return len(images), f"{len(images)} images in {seq_dir / 'image_0'}"
 
     def sequence_pairs(self, root: Path, seq: str) -> list[ViewPair]:
         """Candidate pairs of one sequence, in frame order (before degenerate pairs are removed)."""
         seq_dir = root / "sequences" / seq
         if not seq_dir.is_dir():
-            raise FileNotFoundError(f"KITTI sequence {seq} not found: {seq_dir} does not exist; expected {LAYOUT}")
+            raise DataNotFoundError(f"KITTI sequence {seq} not found: {seq_dir} does not exist; expected {LAYOUT}")
         calib_path = seq_dir / "calib.txt"
         calib = read_kitti_calib(calib_path)
         n_frames, counted_by = self.frames(root, seq)
         start, stop = self.frame_range or (0, n_frames)
         if start >= n_frames:
-            raise ValueError(f"data.frame_range={[start, stop]}: sequence {seq} has only {n_frames} frames ({counted_by})")
+            raise ConfigError(f"data.frame_range={[start, stop]}: sequence {seq} has only {n_frames} frames ({counted_by})")
         frames = range(start, min(stop, n_frames))
         cameras = ("image_0", "image_1") if self.pairing == "stereo" else ("image_0",)
         for cam in cameras:
             missing = [f for f in frames if not (seq_dir / cam / f"{f:06d}.png").is_file()]
             if missing:
-                raise FileNotFoundError(
+                raise DataNotFoundError(
                     f"image not found: {seq_dir / cam / f'{missing[0]:06d}.png'} ({len(missing)} of the {len(frames)} "
                     f"frames {frames.start}..{frames.stop - 1} listed by {counted_by} are missing in {seq_dir / cam}); "
                     "complete the download or restrict data.frame_range"
@@ -150,10 +151,10 @@ class KittiDataModule(FundamentalDataModule):
             ]
         poses_path = root / "poses" / f"{seq}.txt"
         if not poses_path.is_file():
-            raise FileNotFoundError(f"pairing=sequential needs the poses file {poses_path}; expected {LAYOUT}")
+            raise DataNotFoundError(f"pairing=sequential needs the poses file {poses_path}; expected {LAYOUT}")
         poses = read_kitti_poses(poses_path)
         if len(poses) != n_frames:
-            raise ValueError(
+            raise DataError(
                 f"{poses_path} has {len(poses)} poses but sequence {seq} has {n_frames} frames ({counted_by}); "
                 "the poses must list one pose per frame"
             )

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from geo_transfer.errors import DataError, DataNotFoundError
+
 
 def parse_floats(fields: list[str], count: int, path: Path, lineno: int, expected: str) -> np.ndarray:
     """Parse exactly ``count`` numbers from ``fields`` (the tokens of line ``lineno`` of ``path``).
@@ -21,12 +23,12 @@ def parse_floats(fields: list[str], count: int, path: Path, lineno: int, expecte
             the count is wrong.
     """
     if len(fields) != count:
-        raise ValueError(f"{path}, line {lineno}: expected {expected} ({count} numbers), got {len(fields)} numbers")
+        raise DataError(f"{path}, line {lineno}: expected {expected} ({count} numbers), got {len(fields)} numbers")
     try:
         return np.array([float(f) for f in fields], dtype=np.float64)
     except ValueError:
         bad = next(f for f in fields if not _is_float(f))
-        raise ValueError(f"{path}, line {lineno}: {bad!r} is not a number; expected {expected}") from None
+        raise DataError(f"{path}, line {lineno}: {bad!r} is not a number; expected {expected}") from None
 
 
 def _is_float(text: str) -> bool:
@@ -45,7 +47,7 @@ def _numbered_lines(path: str | Path, what: str) -> list[tuple[int, str]]:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{what} not found: {path}")
+        raise DataNotFoundError(f"{what} not found: {path}")
     lines = path.read_text().splitlines()
     while lines and not lines[-1].strip():
         lines.pop()
@@ -74,12 +76,12 @@ def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray]:
         name, sep, rest = line.partition(":")
         name = name.strip()
         if not sep or not name or " " in name:
-            raise ValueError(f"{path}, line {lineno}: expected {expected}, got {line[:60]!r}")
+            raise DataError(f"{path}, line {lineno}: expected {expected}, got {line[:60]!r}")
         if name in out:
-            raise ValueError(f"{path}, line {lineno}: {name} appears twice")
+            raise DataError(f"{path}, line {lineno}: {name} appears twice")
         out[name] = parse_floats(rest.split(), 12, path, lineno, expected).reshape(3, 4)
     if not out:
-        raise ValueError(f"{path} is empty; expected lines {expected}")
+        raise DataError(f"{path} is empty; expected lines {expected}")
     return out
 
 
@@ -89,10 +91,10 @@ def _per_frame_rows(path: str | Path, count: int, what: str, expected: str) -> n
     rows = []
     for lineno, line in _numbered_lines(path, what):
         if not line.strip():
-            raise ValueError(f"{path}, line {lineno}: blank line; expected {expected} on every line, one per frame")
+            raise DataError(f"{path}, line {lineno}: blank line; expected {expected} on every line, one per frame")
         rows.append(parse_floats(line.split(), count, path, lineno, expected))
     if not rows:
-        raise ValueError(f"{path} is empty; expected {expected} on every line, one per frame")
+        raise DataError(f"{path} is empty; expected {expected} on every line, one per frame")
     return np.stack(rows)
 
 

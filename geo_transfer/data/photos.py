@@ -12,6 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from geo_transfer.data.images import as_rgb_uint8, resize
+from geo_transfer.errors import ConfigError
 
 
 def load_photo(name: str) -> np.ndarray:
@@ -23,7 +24,7 @@ def load_photo(name: str) -> np.ndarray:
         return as_rgb_uint8(left if name == "motorcycle_left" else right, name)
     loader = getattr(skimage.data, name, None)
     if loader is None or name.startswith("_"):
-        raise ValueError(f"unknown scikit-image photo {name!r}; see skimage.data for the names that ship offline")
+        raise ConfigError(f"unknown scikit-image photo {name!r}; see skimage.data for the names that ship offline")
     return as_rgb_uint8(loader(), name)
 
 
@@ -63,5 +64,5 @@ def photo_groups(train_photos: list[str], val_photos: list[str], test_photos: li
         for b in groups:
             shared = set(groups[a]) & set(groups[b]) if a < b else set()
             if shared:
-                raise ValueError(f"data=sample: photos {sorted(shared)} are in both {a}_photos and {b}_photos")
+                raise ConfigError(f"data=sample: photos {sorted(shared)} are in both {a}_photos and {b}_photos")
     return groups

@@ -20,6 +20,7 @@ from geo_transfer.data.images import build_image_array
 from geo_transfer.data.photos import photo_groups, texture_photo
 from geo_transfer.data.planar_scenes import STAGES, PairRenderer, PlanarSceneConfig, stage_scenes
 from geo_transfer.data.subsets import random_parts, subset_indices
+from geo_transfer.errors import ConfigError
 
 #: Keys of conf/data/sample.yaml that only the rigid module reads (the two tasks share that config): accepted
 #: here and unused, since planar scenes have no rigid transform, tiles or photometric jitter.
@@ -58,7 +59,7 @@ class PlanarDataModule(PairDataModule):
         super().__init__(**kwargs)
         self.groups = photo_groups(train_photos, val_photos, test_photos)
         if check_augment_on(augment_on) == "device":
-            raise ValueError("data.augment_on=device renders rigid pairs only; task=fmatrix needs data.augment_on=worker")
+            raise ConfigError("data.augment_on=device renders rigid pairs only; task=fmatrix needs data.augment_on=worker")
         self.augment_on = augment_on
         self.scene = dict(scene or {})
 
@@ -69,7 +70,7 @@ class PlanarDataModule(PairDataModule):
         for stage in STAGES:
             names = list(self.groups[stage])
             if not names:
-                raise ValueError(f"data=sample task=fmatrix: no {stage}_photos to texture the {stage} scenes with")
+                raise ConfigError(f"data=sample task=fmatrix: no {stage}_photos to texture the {stage} scenes with")
             photos = [texture_photo(n) for n in names]
             n_pool = cfg.pool_size(stage)
             if stage == "train":

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from geo_transfer.data.images import resize
+from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.fundamental import fundamental_from_pose
 
 STAGES = ("train", "val", "test")
@@ -82,14 +83,14 @@ class PlanarSceneConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(overrides) - known)
         if unknown:
-            raise ValueError(f"data.scene: unknown keys {unknown}; expected some of {sorted(known)}")
+            raise ConfigError(f"data.scene: unknown keys {unknown}; expected some of {sorted(known)}")
         cfg = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
         if cfg.crop not in ("random", "center"):
-            raise ValueError(f"data.scene.crop={cfg.crop!r}: expected 'random' or 'center'")
+            raise ConfigError(f"data.scene.crop={cfg.crop!r}: expected 'random' or 'center'")
         if not 2 <= cfg.n_planes[0] <= cfg.n_planes[1]:
-            raise ValueError(f"data.scene.n_planes={list(cfg.n_planes)}: expected [min, max] with 2 <= min <= max")
+            raise ConfigError(f"data.scene.n_planes={list(cfg.n_planes)}: expected [min, max] with 2 <= min <= max")
         if cfg.depth[1] >= cfg.background_depth[0]:
-            raise ValueError(
+            raise ConfigError(
                 f"data.scene: foreground depths {list(cfg.depth)} must lie in front of the background "
                 f"{list(cfg.background_depth)}"
             )
@@ -241,7 +242,7 @@ def sample_scene(
         corners = np.concatenate([_corners(p.B, p.texture_wh) for p in planes])
         if corners[:, 2].min() > 0.5 and (corners @ R.T + t)[:, 2].min() > 0.5:
             return PlanarScene(K, R, t, tuple(planes), int(rng.integers(2**31)))
-    raise RuntimeError("could not draw a planar scene in front of both cameras; check data.scene ranges")
+    raise ConfigError("could not draw a planar scene in front of both cameras; check data.scene ranges")
 
 
 def plane_homography(scene: PlanarScene, plane: Plane, view: int) -> np.ndarray:
@@ -379,7 +380,7 @@ def stage_scenes(
             if len(pts[0]) >= cfg.min_points:
                 break
         else:
-            raise RuntimeError(f"planar scene {stage}/{i}: fewer than {cfg.min_points} visible points in 20 draws")
+            raise ConfigError(f"planar scene {stage}/{i}: fewer than {cfg.min_points} visible points in 20 draws")
         scenes.append(scene)
         points.append(pts)
     return scenes, points

@@ -17,6 +17,7 @@ from geo_transfer.data.base import PairDataModule, crop_origin, eval_crop_rng, i
 from geo_transfer.data.device_augment import BATCH_KEY, RigidDeviceAugment, check_augment_on, source_tensor
 from geo_transfer.data.images import Jitter, build_image_array, to_tensor
 from geo_transfer.data.subsets import random_parts, subset_indices
+from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.rigid import image_center, normalize_rigid, rigid_matrix
 
 OUTSIDE = ("source", "black")
@@ -68,7 +69,7 @@ class RigidPairDataset(Dataset):
     ) -> None:
         self.augment_on = check_augment_on(augment_on)
         if outside not in OUTSIDE:
-            raise ValueError(f"data.outside={outside!r} is unknown; choose one of {', '.join(OUTSIDE)}")
+            raise ConfigError(f"data.outside={outside!r} is unknown; choose one of {', '.join(OUTSIDE)}")
         self.outside = outside
         self.crop_seed: int | None = None  # evaluation: None = centre crops; a seed = seeded random crops
         self.images, self.indices = images, np.asarray(indices)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from geo_transfer.data.kitti_io import parse_floats
+from geo_transfer.errors import DataError, DataKeyError, DataNotFoundError
 
 CAMERAS = ("L", "R")
 
@@ -32,7 +33,7 @@ class CameraData(dict):
     def __missing__(self, frame: int):
         have = sorted(self)
         shown = f"{have[0]}..{have[-1]} ({len(have)} frames)" if len(have) > 12 else str(have)
-        raise KeyError(f"{self.path} has no camera pose of frame {frame}; frames present: {shown}")
+        raise DataKeyError(f"{self.path} has no camera pose of frame {frame}; frames present: {shown}")
 
 
 def read_sceneflow_camera_data(path: str | Path) -> CameraData:
@@ -50,7 +51,7 @@ def read_sceneflow_camera_data(path: str | Path) -> CameraData:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"SceneFlow camera file not found: {path}")
+        raise DataNotFoundError(f"SceneFlow camera file not found: {path}")
     frames: dict[int, dict[str, np.ndarray]] = {}
     starts: dict[int, int] = {}
     frame: int | None = None
@@ -62,25 +63,25 @@ def read_sceneflow_camera_data(path: str | Path) -> CameraData:
         head = fields[0]
         if head == "Frame":
             if len(fields) != 2 or not re.fullmatch(r"\d+", fields[1]):
-                raise ValueError(f"{path}, line {lineno}: expected 'Frame N' with an integer N, got {line[:60]!r}")
+                raise DataError(f"{path}, line {lineno}: expected 'Frame N' with an integer N, got {line[:60]!r}")
             frame = int(fields[1])
             if frame in frames:
-                raise ValueError(f"{path}, line {lineno}: frame {frame} appears twice (first at line {starts[frame]})")
+                raise DataError(f"{path}, line {lineno}: frame {frame} appears twice (first at line {starts[frame]})")
             frames[frame], starts[frame] = {}, lineno
         elif head in CAMERAS:
             if frame is None:
-                raise ValueError(f"{path}, line {lineno}: camera line {head!r} before any 'Frame N' line")
+                raise DataError(f"{path}, line {lineno}: camera line {head!r} before any 'Frame N' line")
             if head in frames[frame]:
-                raise ValueError(f"{path}, line {lineno}: camera {head} of frame {frame} appears twice")
+                raise DataError(f"{path}, line {lineno}: camera {head} of frame {frame} appears twice")
             frames[frame][head] = parse_floats(fields[1:], 16, path, lineno, expected).reshape(4, 4)
         else:
-            raise ValueError(f"{path}, line {lineno}: expected {expected}, got {line[:60]!r}")
+            raise DataError(f"{path}, line {lineno}: expected {expected}, got {line[:60]!r}")
     if not frames:
-        raise ValueError(f"{path} holds no frames; expected blocks of {expected}")
+        raise DataError(f"{path} holds no frames; expected blocks of {expected}")
     for f, cams in frames.items():
         missing = [c for c in CAMERAS if c not in cams]
         if missing:
-            raise ValueError(f"{path}, line {starts[f]}: frame {f} has no {' and '.join(missing)} camera line")
+            raise DataError(f"{path}, line {starts[f]}: frame {f} has no {' and '.join(missing)} camera line")
     return CameraData(path, frames)
 
 
@@ -99,18 +100,18 @@ def read_pfm(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"PFM file not found: {path}")
+        raise DataNotFoundError(f"PFM file not found: {path}")
     with open(path, "rb") as f:
         magic = f.readline().rstrip()
         if magic not in (b"Pf", b"PF"):
-            raise ValueError(f"{path}: not a PFM file; expected the header 'Pf' or 'PF', got {magic[:16]!r}")
+            raise DataError(f"{path}: not a PFM file; expected the header 'Pf' or 'PF', got {magic[:16]!r}")
         dims = f.readline().split()
         scale_line = f.readline().strip()
         try:
             w, h = (int(d) for d in dims)
             scale = float(scale_line)
         except ValueError:
-            raise ValueError(
+            raise DataError(
                 f"{path}: malformed PFM header; expected 'W H' and a scale on lines 2-3, got {dims!r} and {scale_line!r}"
             ) from None
         channels = 3 if magic == b"PF" else 1
@@ -118,6 +119,6 @@ def read_pfm(path: str | Path) -> np.ndarray:
         count = w * h * channels
         data = np.frombuffer(f.read(count * 4), dtype=dtype)
     if data.size != count:
-        raise ValueError(f"{path}: truncated PFM; header says {w}x{h}x{channels} floats, file holds {data.size}")
+        raise DataError(f"{path}: truncated PFM; header says {w}x{h}x{channels} floats, file holds {data.size}")
     shape = (h, w, 3) if channels == 3 else (h, w)
     return np.ascontiguousarray(data.reshape(shape)[::-1]).astype(np.float32)

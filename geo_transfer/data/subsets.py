@@ -194,12 +194,12 @@ def subset_windows(
     """
     few_shot_subset(parts, n, split, seed)  # raises early for a bad n or split
     if mode not in SUBSET_MODES:
-        raise ValueError(f"data.subset_mode={mode!r}: expected one of {SUBSET_MODES}")
+        raise ConfigError(f"data.subset_mode={mode!r}: expected one of {SUBSET_MODES}")
     if mode == "random":
         order = few_shot_subset(parts, None, split, seed)
         return [Window(order, len(order) if n is None or n == -1 else int(n))]
     if group_of is None:
-        raise ValueError("data.subset_mode=window takes contiguous frames of sequences; this data has none, "
+        raise ConfigError("data.subset_mode=window takes contiguous frames of sequences; this data has none, "
                          "use data.subset_mode=random")
     orders = window_orders(parts, group_of, split)
     lengths = [len(o) for o in orders]

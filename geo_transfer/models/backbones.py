@@ -47,7 +47,7 @@ from timm.data import (
 )
 from torch import Tensor, nn
 
-from geo_transfer.errors import GeoTransferError
+from geo_transfer.errors import ConfigError, GeoTransferError
 from geo_transfer.models.freezing import frozen_groups, keep_frozen_in_eval
 
 _logger = logging.getLogger(__name__)
@@ -218,7 +218,7 @@ class BackboneOutput:
 
 def _get_spec(name: str) -> BackboneSpec:
     if name not in BACKBONES:
-        raise ValueError(f"unknown backbone {name!r}; expected one of: {', '.join(BACKBONES)}")
+        raise ConfigError(f"unknown backbone {name!r}; expected one of: {', '.join(BACKBONES)}")
     return BACKBONES[name]
 
 
@@ -231,7 +231,7 @@ def spec_value(name: str, key: str) -> list[float] | int:
     """The registry fact ``key`` (one of :data:`CONFIG_FACTS`) of backbone ``name``: ``mean`` / ``std`` as
     ``[r, g, b]`` (images in [0, 1]), ``img_size`` in pixels."""
     if key not in CONFIG_FACTS:
-        raise ValueError(f"${{backbone_spec:{name},{key}}}: the second argument must be one of "
+        raise ConfigError(f"${{backbone_spec:{name},{key}}}: the second argument must be one of "
                          f"{', '.join(CONFIG_FACTS)}")
     value = getattr(_get_spec(name), key)
     return list(value) if isinstance(value, tuple) else value
@@ -281,7 +281,7 @@ class Backbone(nn.Module):
                  blocks: Sequence[str]):
         super().__init__()
         if img_size <= 0 or img_size % stride:
-            raise ValueError(f"img_size={img_size} for backbone {name!r} must be a positive multiple of its "
+            raise ConfigError(f"img_size={img_size} for backbone {name!r} must be a positive multiple of its "
                              f"stride {stride}")
         self.name = name
         self.family = spec.family
@@ -803,9 +803,9 @@ def create_backbone(name: str, *, pretrained: bool = True, weights: str | os.Pat
     spec = _get_spec(name)
     img_size = input_size(name, img_size)
     if ln_post and (spec.library == "timm" or spec.family != "vit"):
-        raise ValueError(f"backbone.ln_post=true applies to CLIP ViTs only; {name!r} is not one (set ln_post=false)")
+        raise ConfigError(f"backbone.ln_post=true applies to CLIP ViTs only; {name!r} is not one (set ln_post=false)")
     if not pretrained and weights is not None:
-        raise ValueError(f"weights={weights!s} given for backbone {name!r} with pretrained=False; "
+        raise ConfigError(f"weights={weights!s} given for backbone {name!r} with pretrained=False; "
                          f"set pretrained=True to load it or weights=None for a random initialization")
     source = _resolve_weights(name, weights, weights_dir) if pretrained else None
     model = _library_model(spec, source, img_size)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.rigid import denormalize_rigid
 from geo_transfer.metrics import (
     POSE_METRIC_KEYS,
@@ -110,5 +111,5 @@ def make_task(cfg: dict) -> RigidTask | FundamentalTask:
     """Build the task named ``cfg["name"]`` with the rest of ``cfg`` as its settings."""
     name = cfg.get("name")
     if name not in TASKS:
-        raise ValueError(f"task={name!r} is unknown; choose one of {', '.join(TASKS)}")
+        raise ConfigError(f"task={name!r} is unknown; choose one of {', '.join(TASKS)}")
     return TASKS[name](**{k: v for k, v in cfg.items() if k != "name"})
