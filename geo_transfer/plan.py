@@ -2,7 +2,7 @@
 
 For every job of the experiment's grid (``hydra.sweeper.params``, with sweep overrides given on the command line
 replacing an axis, as ``-m`` does) it prints the training pairs, the global batch, the epochs and the optimizer
-steps the training budget allows (``budget``, :func:`geo_transfer.sweeps.epochs_for`), and the grid's total. In
+steps the training budget allows (``budget``, :func:`geo_transfer.budget.epochs_for`), and the grid's total. In
 ``budget.mode=epochs`` the steps are an upper bound: early stopping may end a job sooner.
 
 ``--throughput FILE`` reads a JSON object ``{backbone name: training pairs per second on one GPU}``, or the JSON
@@ -24,9 +24,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from geo_transfer.budget import epochs_for
 from geo_transfer.errors import ConfigError, DataError
 from geo_transfer.runs import NON_IDENTIFYING, run_name
-from geo_transfer.sweeps import epochs_for
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 USAGE = "usage: python -m geo_transfer.sweeps plan experiment=<grid> [overrides ...] [--throughput pairs_per_s.json]"

@@ -122,7 +122,7 @@ NOT_IN_RESULT = (
     "backbone.mean",                # one source still hold under backbone; they follow from backbone.name
     "backbone.std",
 )
-#: Trainer keys that the epoch budget (:func:`geo_transfer.sweeps.apply_budget`) derives from ``budget``
+#: Trainer keys that the epoch budget (:func:`geo_transfer.budget.apply_budget`) derives from ``budget``
 #: when ``budget.mode=epochs``.
 BUDGET_DERIVED = ("trainer.max_epochs", "trainer.max_steps", "trainer.check_val_every_n_epoch",
                   "trainer.val_check_interval")

@@ -1,4 +1,4 @@
-"""Running studies as sweeps: the training budget, the launch checks, and leaving completed jobs out.
+"""Running studies as sweeps: the launch checks, and leaving completed jobs out.
 
 An experiment sweep (``python train.py -m experiment=kitti_grid``) puts every job in
 ``<log_dir>/multiruns/<experiment>/<run name>``, where the run name (:func:`geo_transfer.runs.run_name`)
@@ -20,8 +20,6 @@ deterministic) because the training order and augmentation are pure functions of
 
 from __future__ import annotations
 
-import bisect
-import logging
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -31,79 +29,6 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from geo_transfer.errors import ConfigError
 from geo_transfer.runs import completed_record
-
-log = logging.getLogger(__name__)
-
-
-# --- training budget -------------------------------------------------------------------------
-
-
-def epochs_for(n_train: int, epochs: int | Mapping[int, int]) -> int:
-    """Number of epochs for a training set of ``n_train`` pairs.
-
-    Args:
-        n_train: training pairs.
-        epochs: one number for every size, or a table ``{size: epochs}``: the entry of the largest
-            listed size not above ``n_train`` (the smallest size's entry below all of them).
-
-    Raises:
-        ConfigError: an empty table, or a size or number of epochs that is not a positive integer.
-    """
-    if isinstance(epochs, Mapping):
-        if not epochs:
-            raise ConfigError("budget.epochs is an empty table; give {size: epochs} entries or one number")
-        table = sorted((int(k), v) for k, v in epochs.items())
-        for size, e in table:
-            if size < 1 or not isinstance(e, int) or isinstance(e, bool) or e < 1:
-                raise ConfigError(f"budget.epochs entry {size}: {e!r}; expected a positive size and number of epochs")
-        sizes = [size for size, _ in table]
-        return table[max(0, bisect.bisect_right(sizes, n_train) - 1)][1]
-    if not isinstance(epochs, int) or isinstance(epochs, bool) or epochs < 1:
-        raise ConfigError(f"budget.epochs={epochs!r}; expected a positive number of epochs or a {{size: epochs}} table")
-    return epochs
-
-
-def apply_budget(cfg: DictConfig, n_train: int) -> None:
-    """Set the Trainer's length from ``cfg.budget`` (in place; nothing to do without one).
-
-    ``budget.mode``:
-        ``steps``: ``trainer.max_steps`` optimizer steps at every size, validating every
-        ``trainer.val_check_interval`` steps (the project default).
-        ``epochs``: ``epochs_for(n_train, budget.epochs)`` epochs, validating every
-        ``budget.val_every_n_epochs`` epochs (at the epoch's end), as the authors' code did. Both may be one
-        number or a ``{size: value}`` table. ``budget.patience_epochs`` (optional, number or table) sets the
-        early-stopping patience in epochs: ``ceil(patience_epochs / val_every_n_epochs)`` validation rounds.
-
-    Raises:
-        ConfigError: an unknown mode.
-    """
-    budget = cfg.get("budget")
-    if not budget:
-        return
-    mode = budget.get("mode", "steps")
-    if mode == "steps":
-        return
-    if mode != "epochs":
-        raise ConfigError(f"budget.mode={mode!r} is unknown; choose steps or epochs")
-    epochs = OmegaConf.to_container(budget.epochs) if OmegaConf.is_config(budget.epochs) else budget.epochs
-    n_epochs = epochs_for(n_train, epochs)
-    every = epochs_for(n_train, _table(budget.get("val_every_n_epochs", 1)))
-    with open_dict(cfg):
-        cfg.trainer.max_epochs = n_epochs
-        cfg.trainer.max_steps = -1
-        cfg.trainer.check_val_every_n_epoch = every
-        cfg.trainer.val_check_interval = 1.0
-        patience = budget.get("patience_epochs")
-        stopping = cfg.get("callbacks", {}).get("early_stopping") if cfg.get("callbacks") else None
-        if patience is not None and stopping:
-            stopping.patience = -(-epochs_for(n_train, _table(patience)) // every)
-    log.info("budget: %d epochs for %d training pairs, validating every %d", n_epochs, n_train, every)
-
-
-def _table(value: Any) -> Any:
-    """A plain int or dict from a config value (budget entries are a number or a ``{size: value}`` table)."""
-    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
-
 
 # --- launching -------------------------------------------------------------------------------
 

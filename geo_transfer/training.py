@@ -20,7 +20,7 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from geo_transfer import runs, sweeps, validate
+from geo_transfer import budget, runs, sweeps, validate
 from geo_transfer.baselines import baseline_names, score_baselines
 from geo_transfer.checkpoints import CONFIG_KEY, REQUESTED_KEY, AtomicCheckpointIO, load_checkpoint
 from geo_transfer.errors import ConfigError, GeoTransferError
@@ -174,7 +174,7 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
     dm = instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("fit")
-    sweeps.apply_budget(cfg, dm.n_train)
+    budget.apply_budget(cfg, dm.n_train)
     model = build_module(cfg, pretrained=False if init is not None else None)
     if init is not None:  # the source run's weights, without its optimizer state
         model.load_state_dict(init["state_dict"])

@@ -30,7 +30,7 @@ SHARED_RANGES = ("max_angle_deg", "max_shift_px")
 #: (``data.scene``: the planar-scene settings of ``data=sample task=fmatrix``).
 OPEN_KEYS = ("callbacks", "logger", "data.scene", "hydra")
 
-#: ``+budget.*``: the training-budget block of the experiment configs (geo_transfer.sweeps.apply_budget).
+#: ``+budget.*``: the training-budget block of the experiment configs (geo_transfer.budget.apply_budget).
 BUDGET_KEYS = ("mode", "epochs", "val_every_n_epochs")
 
 _CONF_DATA = Path(__file__).resolve().parents[1] / "conf" / "data"

@@ -1,4 +1,5 @@
-"""The import graph of ``geo_transfer``: every module imports in a fresh interpreter, and ``data/`` is in no cycle.
+"""The import graph of ``geo_transfer``: every module imports in a fresh interpreter, no module is in a cycle,
+and ``models/`` does not import ``data/``.
 
 The graph is read from the source (``ast``), imports inside functions included: a lazy import keeps a cycle
 from failing at import time, but the two modules still depend on each other.
@@ -105,9 +106,15 @@ def test_the_graph_sees_imports_inside_functions(tmp_path):
     assert cycles(graph) == [["pkg.sub.a", "pkg.sub.b"]]
 
 
-def test_no_import_cycle_through_the_data_package():
-    data_cycles = [c for c in cycles(import_graph()) if any(m.startswith("geo_transfer.data") for m in c)]
-    assert data_cycles == []
+def test_no_import_cycle_in_the_package():
+    assert cycles(import_graph()) == []
+
+
+def test_models_do_not_import_the_data_package():
+    # The network is built without the data modules: whatever both need lives below them (geometry/, errors).
+    edges = sorted(f"{m} -> {t}" for m, targets in import_graph().items() if m.startswith("geo_transfer.models")
+                   for t in targets if t == "geo_transfer.data" or t.startswith("geo_transfer.data."))
+    assert edges == []
 
 
 def test_every_module_imports_in_a_fresh_interpreter():
