@@ -10,7 +10,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, open_dict
 
-from geo_transfer.errors import GeoTransferError
+from geo_transfer.errors import GeoTransferError, report_user_error
 from geo_transfer.runs import METRICS_FILE, is_global_zero
 
 log = logging.getLogger("geo_transfer")
@@ -43,8 +43,7 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
         if multirun:
             log.error("job %s failed: %s", hc.job.num, e)
             return None
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(report_user_error(e))
     except Exception:
         if multirun:
             log.exception("job %s failed", hc.job.num)
@@ -105,8 +104,7 @@ class CheckRunDirectory(Callback):
         try:
             writable_dir(path, key, create=False)  # created by Hydra (its timestamp may differ by a second)
         except DataError as e:
-            print(f"error: {e}", file=sys.stderr)
-            sys.exit(2)
+            sys.exit(report_user_error(e))
 
 
 #: ``.hydra/`` of a finished run whose directory this run re-uses: ``(metrics.json path, its bytes, {file: bytes})``.

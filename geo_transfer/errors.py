@@ -1,11 +1,18 @@
 """The project's own error types: input a user can fix (a config value, a data file, a checkpoint).
 
-Each is a ``ValueError``, so callers that catch ``ValueError`` keep working; ``train.py`` and
-``evaluate.py`` print any of them as one ``error:`` line and exit with status 2 (see
-:mod:`geo_transfer.cli`). Everything else keeps its traceback: that is a bug to see.
+Each is a ``ValueError``, so callers that catch ``ValueError`` keep working. Every command line (``train.py`` and
+``evaluate.py`` through :mod:`geo_transfer.cli`, ``python -m geo_transfer.results``, ``python -m geo_transfer.sweeps
+plan``) prints any of them as one ``error:`` line and exits with status 2 (:func:`report_user_error`). Everything
+else keeps its traceback: that is a bug to see.
 """
 
 from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+#: Exit status of a command stopped by bad input (as argparse exits for bad arguments); a bug exits with 1.
+USER_ERROR_STATUS = 2
 
 
 class GeoTransferError(ValueError):
@@ -35,3 +42,19 @@ class DataKeyError(DataError, KeyError):
     mapping raises."""
 
     __str__ = BaseException.__str__  # the message as written, not KeyError's quoted repr of it
+
+
+def report_user_error(error: GeoTransferError) -> int:
+    """Print ``error`` as one ``error: <message>`` line on stderr; returns :data:`USER_ERROR_STATUS`."""
+    print(f"error: {error}", file=sys.stderr)
+    return USER_ERROR_STATUS
+
+
+def run_command(command: Callable[[], int]) -> int:
+    """The exit status of a command line's body ``command``, or :data:`USER_ERROR_STATUS` (with one ``error:``
+    line) when it stops on bad input (:class:`GeoTransferError`). Any other exception propagates with its
+    traceback (status 1): that is a bug, not the user's input."""
+    try:
+        return command()
+    except GeoTransferError as e:
+        return report_user_error(e)

@@ -25,8 +25,9 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from geo_transfer.budget import epochs_for
-from geo_transfer.errors import ConfigError, DataError
+from geo_transfer.errors import ConfigError, DataError, run_command
 from geo_transfer.runs import NON_IDENTIFYING, run_name
+from geo_transfer.validate import check_numbers
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 USAGE = "usage: python -m geo_transfer.sweeps plan experiment=<grid> [overrides ...] [--throughput pairs_per_s.json]"
@@ -68,7 +69,8 @@ def steps_per_epoch(n: int, batch_size: int, world: int = 1) -> int:
 
 
 def job_plan(cfg: DictConfig, name: str) -> JobPlan:
-    """Pairs, epochs and optimizer steps of one composed job config."""
+    """Pairs, epochs and optimizer steps of one composed job config (``data.n`` checked as a run checks it)."""
+    check_numbers(cfg)
     n = cfg.data.get("n")
     n = None if n in (None, -1) else int(n)
     batch, world = int(cfg.data.batch_size), _world_size(cfg)
@@ -117,24 +119,28 @@ def plan(overrides: Sequence[str], config_dir: str | os.PathLike = CONF_DIR) -> 
     """Compose every job of the sweep that ``python train.py -m <overrides>`` would start and plan each."""
     from hydra import compose, initialize_config_dir
     from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import ConfigCompositionException, OverrideParseException
 
     os.environ.setdefault("GEO_TRANSFER_ROOT", str(Path(config_dir).resolve().parent))
     base = [o for o in overrides if not _is_sweep(o.partition("=")[2])]
     parser = OverridesParser.create()
     composed: dict[tuple[str, ...], DictConfig] = {}
-    with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base="1.3"):
-        first = compose(config_name="train", overrides=base, return_hydra_config=True)
-        params = OmegaConf.to_container(first.hydra.sweeper.params) or {}
-        jobs = []
-        for job in grid_jobs(overrides, params):
-            # Composing is slow: compose once per choice of config groups (and +/~ edits), then set plain values.
-            groups = tuple(o for o in job if o.startswith(("+", "~")) or "." not in o.partition("=")[0])
-            if groups not in composed:
-                composed[groups] = compose(config_name="train", overrides=list(groups))
-            cfg = composed[groups].copy()
-            for ov in parser.parse_overrides([o for o in job if o not in groups]):
-                OmegaConf.update(cfg, ov.key_or_group, ov.value(), merge=True)
-            jobs.append(job_plan(cfg, run_name(job, NON_IDENTIFYING)))  # the job's directory name in the sweep
+    try:
+        with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base="1.3"):
+            first = compose(config_name="train", overrides=base, return_hydra_config=True)
+            params = OmegaConf.to_container(first.hydra.sweeper.params) or {}
+            jobs = []
+            for job in grid_jobs(overrides, params):
+                # Composing is slow: compose once per choice of config groups (and +/~ edits), then set plain values.
+                groups = tuple(o for o in job if o.startswith(("+", "~")) or "." not in o.partition("=")[0])
+                if groups not in composed:
+                    composed[groups] = compose(config_name="train", overrides=list(groups))
+                cfg = composed[groups].copy()
+                for ov in parser.parse_overrides([o for o in job if o not in groups]):
+                    OmegaConf.update(cfg, ov.key_or_group, ov.value(), merge=True)
+                jobs.append(job_plan(cfg, run_name(job, NON_IDENTIFYING)))  # the job's directory name in the sweep
+    except (ConfigCompositionException, OverrideParseException) as e:  # a misspelt config group, option or key
+        raise ConfigError(str(e)) from None
     return jobs
 
 
@@ -197,10 +203,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         throughput = args[i + 1]
         del args[i : i + 2]
-    try:
-        rates = read_throughput(throughput) if throughput else None
-        print(format_plan(plan(args), rates))
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return run_command(lambda: _print_plan(args, throughput))
+
+
+def _print_plan(overrides: Sequence[str], throughput: str | None) -> int:
+    rates = read_throughput(throughput) if throughput else None
+    print(format_plan(plan(overrides), rates))
     return 0

@@ -21,6 +21,7 @@ from typing import Any
 import pandas as pd
 import yaml
 
+from geo_transfer.errors import DataNotFoundError
 from geo_transfer.runs import FAILED_FILE, METRICS_FILE, FailureRecord, RecordError, RunRecord
 
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
@@ -136,7 +137,7 @@ def collect_runs(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> RunC
     run_dirs: dict[Path, None] = {}  # ordered set: a run reached through two given paths counts once
     for path in map(Path, paths):
         if not path.exists():
-            raise FileNotFoundError(f"sweep directory {path} does not exist")
+            raise DataNotFoundError(f"sweep directory {path} does not exist")
         for run_dir in find_run_dirs(path.parent if path.is_file() else path):
             run_dirs[run_dir.resolve()] = None
 
