@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import InterpolationResolutionError
 
-from geo_transfer.errors import ConfigError, DataError
+from geo_transfer.errors import ConfigError, DataError, GeoTransferError
 
 #: Ranges that the data module draws from and the task normalizes by: they must agree, or targets are
 #: scaled by one and metrics by the other. The task's key is the one to set; the data configs follow it.
@@ -51,7 +52,9 @@ def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bo
             that does not provide the task's pairs, a crop size that is not the backbone's input
             size, or a training length of zero.
         DataError: the run or cache directory cannot be written.
+        GeoTransferError: one that a config resolver raised (``${backbone_spec:...}`` of an unknown backbone).
     """
+    check_resolvers(cfg)
     check_added_keys(cfg, overrides)
     check_ranges(cfg)
     check_numbers(cfg)
@@ -61,6 +64,20 @@ def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bo
     if training:
         check_training_length(cfg)
     check_writable(cfg)
+
+
+def check_resolvers(cfg: DictConfig) -> None:
+    """Raise the project error that a resolver of the project raises, which OmegaConf would wrap in an
+    ``InterpolationResolutionError`` (a traceback) where the value is first read. Other resolution errors are
+    left to where the value is used."""
+    try:
+        OmegaConf.to_container(cfg, resolve=True)
+    except InterpolationResolutionError as e:
+        cause = e.__cause__ or e.__context__  # OmegaConf re-raises the resolver's error wrapped, once or twice
+        while isinstance(cause, InterpolationResolutionError):
+            cause = cause.__cause__ or cause.__context__
+        if isinstance(cause, GeoTransferError):
+            raise cause from None
 
 
 def check_ranges(cfg: DictConfig) -> None:

@@ -10,8 +10,21 @@ from pathlib import Path
 import pytest
 from hydra.utils import get_class
 
-from geo_transfer.errors import ConfigError
-from geo_transfer.models.backbones import WeightsNotFoundError
+from geo_transfer.data import (
+    correspondences,
+    fmatrix_pairs,
+    images,
+    kitti_io,
+    photos,
+    planar_scenes,
+    sceneflow_io,
+)
+from geo_transfer.data.kitti_datamodule import KittiDataModule
+from geo_transfer.data.subsets import subset_windows
+from geo_transfer.errors import ConfigError, DataError, DataKeyError, DataNotFoundError, GeoTransferError
+from geo_transfer.models.backbones import WeightsNotFoundError, create_backbone
+from geo_transfer.models.tasks import make_task
+from geo_transfer.results.collect import collect_runs
 from geo_transfer.training import train
 
 from conftest import FAST_COMMON, FAST_RIGID, ROOT, compose
@@ -76,10 +89,14 @@ def test_pretrained_weights_missing_offline(tmp_path, monkeypatch):
     _fails([*FAST_RIGID, "backbone.pretrained=true"], tmp_path, WeightsNotFoundError, r"tiny_resnet.*make weights")
 
 
-def _cli(args, tmp_path):
+def _run(argv, tmp_path):
+    """``python <argv>`` in a fresh interpreter, offline, with its cache under ``tmp_path``."""
     env = dict(os.environ, HF_HUB_OFFLINE="1", GEO_TRANSFER_CACHE=str(tmp_path / "cache"))
-    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={tmp_path}/run"],
-                          capture_output=True, text=True, env=env, timeout=300)
+    return subprocess.run([sys.executable, *argv], capture_output=True, text=True, env=env, timeout=300, cwd=ROOT)
+
+
+def _cli(args, tmp_path):
+    return _run([str(ROOT / "train.py"), *args, f"hydra.run.dir={tmp_path}/run"], tmp_path)
 
 
 def test_cli_exits_non_zero_with_one_clear_line(tmp_path):
@@ -440,3 +457,124 @@ def test_evaluate_refuses_a_data_range_the_checkpoint_was_not_trained_for(traine
     _refused(_main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.max_angle_deg=45"], run,
                    monkeypatch, capsys),
              r"data\.max_angle_deg=45 disagrees with task\.max_angle_deg=30.*task comes from ckpt_path=.*drop data\.", run)
+
+
+# --- user errors of every area: the project's error type, one error line and exit 2 on every command line ------
+
+F_RUN = ["task=fmatrix", *FAST_COMMON]
+KITTI_00 = [*F_RUN, "data=kitti", "data.train_sequences=[00]", "data.val_sequences=[00]", "data.test_sequences=[00]"]
+
+
+def _kitti_with(tmp_path, file: str, data: bytes):
+    """A 12-frame synthetic KITTI sequence 00 (``make_kitti`` of test_data_kitti) whose ``file`` holds ``data``."""
+    from test_data_kitti import make_kitti
+
+    root = make_kitti(tmp_path / "kitti")
+    (root / "sequences" / "00" / file).write_bytes(data)
+    return root
+
+
+@pytest.mark.parametrize("command, pattern", [
+    (lambda t: ["train.py", *KITTI_00, f"data.root={t}/nowhere"],
+     r"error: data\.root=.*nowhere does not exist; expected <root>/sequences/NN/"),
+    (lambda t: ["train.py", *F_RUN, "data=flyingthings", f"data.root={t}/nowhere"],
+     r"error: data\.root=.*nowhere does not exist; expected <root>/frames_<pass>/"),
+    (lambda t: ["train.py", *KITTI_00, f"data.root={_kitti_with(t, 'calib.txt', b'P0: 1 2 3')}"],
+     r"error: .*sequences/00/calib\.txt, line 1: expected 'NAME: 12 numbers'.*got 3 numbers"),
+    (lambda t: ["train.py", *KITTI_00, f"data.root={_kitti_with(t, 'image_0/000000.png', b'not a png')}"],
+     r"error: cannot read the image header of .*image_0/000000\.png"),
+    (lambda t: ["train.py", *FAST_RIGID, "backbone.name=resnet9000"],
+     r"error: unknown backbone 'resnet9000'; expected one of: .*dino_vitb16"),
+    (lambda t: ["evaluate.py", "trainer=cpu", "logger=none", f"ckpt_path={t}/nowhere.ckpt"],
+     r"error: ckpt_path=.*nowhere\.ckpt: checkpoint not found"),
+    (lambda t: ["-m", "geo_transfer.results", f"{t}/nowhere", "--out", f"{t}/tables"],
+     r"error: sweep directory .*nowhere does not exist"),
+], ids=["kitti_root", "flyingthings_root", "calib_file", "image_file", "backbone_name", "ckpt_path", "results_dir"])
+def test_user_error_exits_2_with_one_error_line(tmp_path, command, pattern):
+    argv = command(tmp_path)
+    hydra_app = argv[0].endswith(".py")
+    r = _run([str(ROOT / argv[0]) if hydra_app else argv[0], *argv[1:],
+              *([f"hydra.run.dir={tmp_path}/run"] if hydra_app else [])], tmp_path)
+    _refused((r.returncode, r.stderr), pattern, tmp_path / "run")
+
+
+def _write(path, data: bytes):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return path
+
+
+@pytest.mark.parametrize("call, kind, pattern", [
+    pytest.param(lambda t: kitti_io.read_kitti_calib(t / "calib.txt"), DataNotFoundError,
+                 r"KITTI calibration file not found: .*calib\.txt", id="calib_missing"),
+    pytest.param(lambda t: kitti_io.read_kitti_poses(_write(t / "00.txt", b"1 2 3\n")), DataError,
+                 r"00\.txt, line 1: expected 12 numbers", id="poses_line"),
+    pytest.param(lambda t: sceneflow_io.read_sceneflow_camera_data(_write(t / "c.txt", b"Frame x\n")), DataError,
+                 r"c\.txt, line 1: expected 'Frame N' with an integer N", id="camera_data_line"),
+    pytest.param(lambda t: sceneflow_io.CameraData(t / "c.txt", {6: {}})[9], DataKeyError,
+                 r"c\.txt has no camera pose of frame 9; frames present: \[6\]", id="camera_data_frame"),
+    pytest.param(lambda t: sceneflow_io.read_pfm(_write(t / "d.pfm", b"P6\n")), DataError, r"not a PFM file",
+                 id="pfm_header"),
+    pytest.param(lambda t: images.read_image(t / "a.png"), DataNotFoundError, r"image not found: .*a\.png",
+                 id="image_missing"),
+    pytest.param(lambda t: images.read_image_size(_write(t / "a.png", b"x")), DataError,
+                 r"cannot read the image header of .*a\.png", id="image_header"),
+    pytest.param(lambda t: correspondences.read_gray(_write(t / "a.png", b"x")), DataError,
+                 r"cannot decode image .*a\.png", id="image_decode"),
+    pytest.param(lambda t: images.Jitter.from_config({"brightnes": 0.1}), ConfigError,
+                 r"data\.jitter: unknown keys \['brightnes'\]", id="jitter_key"),
+    pytest.param(lambda t: correspondences.CorrespondenceConfig.from_dict({"ratio": 2}), ConfigError,
+                 r"data\.correspondences\.ratio=2: expected 0 < ratio <= 1", id="correspondences_ratio"),
+    pytest.param(lambda t: planar_scenes.PlanarSceneConfig.from_dict({"crop": "top"}), ConfigError,
+                 r"data\.scene\.crop='top'", id="scene_crop"),
+    pytest.param(lambda t: fmatrix_pairs.frame_gaps("two"), ConfigError, r"data\.frame_gap='two'", id="frame_gap"),
+    pytest.param(lambda t: KittiDataModule._sequence_name("seq0"), ConfigError, r"KITTI sequence 'seq0'",
+                 id="kitti_sequence"),
+    pytest.param(lambda t: subset_windows([[0, 1]], 1, 0, 0, "all"), ConfigError, r"data\.subset_mode='all'",
+                 id="subset_mode"),
+    pytest.param(lambda t: photos.load_photo("nonesuch"), ConfigError, r"unknown scikit-image photo 'nonesuch'",
+                 id="photo_name"),
+    pytest.param(lambda t: create_backbone("resnet9000", pretrained=False), ConfigError,
+                 r"unknown backbone 'resnet9000'", id="backbone_name"),
+    pytest.param(lambda t: make_task({"name": "homography"}), ConfigError, r"task='homography' is unknown",
+                 id="task_name"),
+    pytest.param(lambda t: collect_runs(t / "nowhere"), DataNotFoundError, r"sweep directory .*nowhere",
+                 id="results_dir"),
+])
+def test_user_errors_are_the_project_error_type(tmp_path, call, kind, pattern):
+    with pytest.raises(kind, match=pattern) as err:
+        call(tmp_path)
+    assert isinstance(err.value, GeoTransferError)
+    if kind is DataNotFoundError:  # still what callers of a missing file catch
+        assert isinstance(err.value, FileNotFoundError)
+    if kind is DataKeyError:  # still a mapping's error, shown as written (not quoted as a KeyError is)
+        assert isinstance(err.value, KeyError) and str(err.value).startswith(str(tmp_path))
+
+
+def test_sweep_plan_exits_2_on_bad_input_only(monkeypatch, capsys):
+    from geo_transfer import plan
+
+    for bad, pattern in [("data.n=abc", r"error: data\.n='abc' is not a number of training pairs"),
+                         ("experiment=nonesuch", r"error: In 'train': Could not find 'experiment/nonesuch'")]:
+        assert plan.main(["plan", "experiment=kitti_grid", bad] if bad.startswith("data") else ["plan", bad]) == 2
+        lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+        assert len(lines) == 1 and re.match(pattern, lines[0]), lines
+
+    def bug(*args, **kwargs):
+        raise KeyError("F")
+
+    monkeypatch.setattr(plan, "plan", bug)
+    with pytest.raises(KeyError, match="F"):  # a bug: its traceback, not an error line
+        plan.main(["plan", "experiment=kitti_grid"])
+
+
+def test_results_command_lets_a_bug_show_its_traceback(tmp_path, monkeypatch):
+    import geo_transfer.results.__main__ as results_cli
+
+    def bug(*args, **kwargs):
+        raise KeyError("F")
+
+    monkeypatch.setattr(results_cli, "collect_runs", bug)
+    with pytest.raises(KeyError, match="F"):
+        results_cli.main([str(tmp_path), "--out", str(tmp_path / "tables")])
+
