@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import InterpolationResolutionError
+from omegaconf.errors import OmegaConfBaseException
 
 from geo_transfer.errors import ConfigError, DataError, GeoTransferError
 
@@ -68,13 +68,13 @@ def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bo
 
 def check_resolvers(cfg: DictConfig) -> None:
     """Raise the project error that a resolver of the project raises, which OmegaConf would wrap in an
-    ``InterpolationResolutionError`` (a traceback) where the value is first read. Other resolution errors are
+    ``InterpolationResolutionError`` (a traceback) where the value is first read. Other errors of OmegaConf are
     left to where the value is used."""
     try:
         OmegaConf.to_container(cfg, resolve=True)
-    except InterpolationResolutionError as e:
+    except OmegaConfBaseException as e:
         cause = e.__cause__ or e.__context__  # OmegaConf re-raises the resolver's error wrapped, once or twice
-        while isinstance(cause, InterpolationResolutionError):
+        while isinstance(cause, OmegaConfBaseException):
             cause = cause.__cause__ or cause.__context__
         if isinstance(cause, GeoTransferError):
             raise cause from None
