@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.rigid import image_center, rigid_matrix
 
 AUGMENT_ON = ("worker", "device")
@@ -37,7 +38,7 @@ BATCH_KEY = DEVICE_AUGMENT_KEY
 
 def check_augment_on(value: str) -> str:
     if value not in AUGMENT_ON:
-        raise ValueError(f"data.augment_on={value!r} is unknown; choose one of {', '.join(AUGMENT_ON)}")
+        raise ConfigError(f"data.augment_on={value!r} is unknown; choose one of {', '.join(AUGMENT_ON)}")
     return value
 
 

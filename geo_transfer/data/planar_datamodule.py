@@ -20,6 +20,7 @@ from geo_transfer.data.images import build_image_array
 from geo_transfer.data.photos import photo_groups, texture_photo
 from geo_transfer.data.planar_scenes import STAGES, PairRenderer, PlanarSceneConfig, stage_scenes
 from geo_transfer.data.subsets import random_parts, subset_indices
+from geo_transfer.errors import ConfigError
 
 #: Keys of conf/data/sample.yaml that only the rigid module reads (the two tasks share that config): accepted
 #: here and unused, since planar scenes have no rigid transform, tiles or photometric jitter.
@@ -67,7 +68,7 @@ class PlanarDataModule(PairDataModule):
         for stage in STAGES:
             names = list(self.groups[stage])
             if not names:
-                raise ValueError(f"data=sample task=fmatrix: no {stage}_photos to texture the {stage} scenes with")
+                raise ConfigError(f"data=sample task=fmatrix: no {stage}_photos to texture the {stage} scenes with")
             photos = [texture_photo(n) for n in names]
             n_pool = cfg.pool_size(stage)
             if stage == "train":
