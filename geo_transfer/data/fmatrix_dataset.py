@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import partial
+from functools import lru_cache, partial
 from typing import Any
 
 import numpy as np
@@ -39,8 +39,12 @@ from geo_transfer.data.device_augment import (
     source_tensor,
 )
 from geo_transfer.data.images import Jitter, to_tensor
-from geo_transfer.geometry.fundamental import normalize_fundamental, transform_fundamental
-from geo_transfer.geometry.image_transforms import crop_matrix, resize_matrix, transform_points
+from geo_transfer.geometry.fundamental import (
+    normalize_fundamental,
+    normalize_fundamental_array,
+    transform_fundamental,
+)
+from geo_transfer.geometry.image_transforms import resize_matrix
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,15 +72,50 @@ class PairRecord:
     t: np.ndarray | None = None
 
 
-def pair_maps(record: PairRecord, size: int, x0: int, y0: int) -> tuple[Tensor, Tensor]:
-    """``(3, 3)`` float64 pixel maps A1, A2 from the source images to the crop at ``(x0, y0)`` of their ``size`` resize."""
-    crop = crop_matrix(x0, y0, dtype=torch.float64)
-    A1 = crop @ resize_matrix(record.wh1, (size, size), dtype=torch.float64)
-    A2 = crop @ resize_matrix(record.wh2, (size, size), dtype=torch.float64)
-    return A1, A2
+@lru_cache(maxsize=256)
+def _resize_map(wh: tuple[int, int], size: int) -> np.ndarray:
+    """``(3, 3)`` float64 :func:`resize_matrix` of ``wh`` to ``size`` x ``size`` (a dataset has few source sizes)."""
+    A = resize_matrix(wh, (size, size), dtype=torch.float64).numpy()
+    A.flags.writeable = False  # shared by every call with these sizes
+    return A
 
 
-def pair_cameras(record: PairRecord, A1: Tensor, A2: Tensor) -> dict[str, Tensor]:
+def pair_maps(record: PairRecord, size: int, x0: int, y0: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(3, 3)`` float64 pixel maps A1, A2 from the source images to the crop at ``(x0, y0)`` of their ``size`` resize.
+
+    A_i = crop @ resize_i (:func:`crop_matrix`, :func:`resize_matrix`): the resize's scale and its shift minus
+    ``(x0, y0)``, the same numbers as that product.
+    """
+    maps = []
+    for wh in (record.wh1, record.wh2):
+        A = _resize_map(tuple(wh), size).copy()
+        A[0, 2] -= x0
+        A[1, 2] -= y0
+        maps.append(A)
+    return maps[0], maps[1]
+
+
+def _inverse_map(A: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` inverse of an axis-aligned pixel map x' = sx·x + tx, y' = sy·y + ty (a resize then a crop)."""
+    sx, sy = A[0, 0], A[1, 1]
+    return np.array([[1.0 / sx, 0.0, -A[0, 2] / sx], [0.0, 1.0 / sy, -A[1, 2] / sy], [0.0, 0.0, 1.0]])
+
+
+def crop_fundamental(record: PairRecord, A1: np.ndarray, A2: np.ndarray) -> Tensor:
+    """``(3, 3)`` float32 normalized F of the crops, A2⁻ᵀ F A1⁻¹ (:func:`transform_fundamental` for the maps of
+    :func:`pair_maps`, in closed form), normalized as :func:`normalize_fundamental` with ``strict=True``."""
+    F = _inverse_map(A2).T @ np.asarray(record.F, dtype=np.float64) @ _inverse_map(A1)
+    return torch.from_numpy(normalize_fundamental_array(F).astype(np.float32))
+
+
+def map_points(A: np.ndarray, pts: Points | np.ndarray) -> np.ndarray:
+    """``(N, 2)`` float64 source pixels mapped by a :func:`pair_maps` map: x' = sx·x + tx, y' = sy·y + ty, the same
+    operations (and so the same float64 numbers) as :func:`transform_points` for such a map."""
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    return pts * A[(0, 1), (0, 1)] + A[:2, 2]
+
+
+def pair_cameras(record: PairRecord, A1: np.ndarray, A2: np.ndarray) -> dict[str, Tensor]:
     """``K1``, ``K2`` (the record's intrinsics mapped by the pixel maps ``A1``, ``A2``), ``R``, ``t``; float32.
 
     Empty when the record carries no cameras. A pixel map acts on projections, A K [R | t] X, so the crop's
@@ -84,19 +123,20 @@ def pair_cameras(record: PairRecord, A1: Tensor, A2: Tensor) -> dict[str, Tensor
     """
     if record.K1 is None:
         return {}
-    as_t = partial(torch.as_tensor, dtype=torch.float64)
+    f64 = partial(np.asarray, dtype=np.float64)
+    f32 = lambda a: torch.from_numpy(np.array(a, dtype=np.float32))  # noqa: E731  (a copy: items own their arrays)
     return {
-        "K1": (A1 @ as_t(record.K1)).float(),
-        "K2": (A2 @ as_t(record.K2)).float(),
-        "R": as_t(record.R).float(),
-        "t": as_t(record.t).reshape(3).float(),
+        "K1": f32(A1 @ f64(record.K1)),
+        "K2": f32(A2 @ f64(record.K2)),
+        "R": f32(f64(record.R)),
+        "t": f32(f64(record.t).reshape(3)),
     }
 
 
-def points_in_crop(pts1: Tensor, pts2: Tensor, crop_size: int) -> Tensor:
+def points_in_crop(pts1: np.ndarray, pts2: np.ndarray, crop_size: int) -> np.ndarray:
     """``(N,)`` bool: both points inside a ``crop_size`` image (pixel centres span [-0.5, crop_size - 0.5])."""
     lo, hi = -0.5, crop_size - 0.5
-    inside = lambda p: ((p >= lo) & (p <= hi)).all(dim=-1)  # noqa: E731
+    inside = lambda p: ((p >= lo) & (p <= hi)).all(axis=-1)  # noqa: E731
     return inside(pts1) & inside(pts2)
 
 
@@ -168,7 +208,7 @@ class FundamentalPairDataset(Dataset):
         rng = item_rng(True, self.eval_seed, i) if self.train else None
         x0, y0 = self.crop_xy(i, rng)
         A1, A2 = pair_maps(rec, self.size, x0, y0)
-        F = normalize_fundamental(transform_fundamental(torch.from_numpy(rec.F), A1, A2), strict=True)
+        F = crop_fundamental(rec, A1, A2)
         c = self.crop_size
         if self.train and self.augment_on == "device":
             # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
@@ -182,14 +222,13 @@ class FundamentalPairDataset(Dataset):
                 img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
             images = {"img1": to_tensor(img1, self.mean, self.std), "img2": to_tensor(img2, self.mean, self.std)}
         src1, src2 = self.points[i]
-        pts1 = transform_points(A1, torch.as_tensor(np.asarray(src1), dtype=torch.float64).reshape(-1, 2))
-        pts2 = transform_points(A2, torch.as_tensor(np.asarray(src2), dtype=torch.float64).reshape(-1, 2))
+        pts1, pts2 = map_points(A1, src1), map_points(A2, src2)
         keep = points_in_crop(pts1, pts2, c)
         item = {
             **images,
-            "F": F.float(),
-            "pts1": pts1[keep].float(),
-            "pts2": pts2[keep].float(),
+            "F": F,
+            "pts1": torch.from_numpy(pts1[keep].astype(np.float32)),
+            "pts2": torch.from_numpy(pts2[keep].astype(np.float32)),
             "meta": {**rec.meta, "crop_xy": (x0, y0), "index": i},
         }
         item.update(pair_cameras(rec, A1, A2))
@@ -201,7 +240,7 @@ class FundamentalPairDataset(Dataset):
             return torch.zeros(0, 3, 3)
         x0, y0 = crop_origin(self.size, self.crop_size, None)
         maps = [pair_maps(r, self.size, x0, y0) for r in self.records]
-        A1 = torch.stack([a for a, _ in maps])
-        A2 = torch.stack([b for _, b in maps])
+        A1 = torch.from_numpy(np.stack([a for a, _ in maps]))
+        A2 = torch.from_numpy(np.stack([b for _, b in maps]))
         F = torch.from_numpy(np.stack([r.F for r in self.records]))
         return normalize_fundamental(transform_fundamental(F, A1, A2)).float()

@@ -12,6 +12,7 @@ All functions broadcast over leading dims ``(...)`` and work in float32 and floa
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from geo_transfer.geometry.camera import skew
@@ -75,6 +76,7 @@ def transform_fundamental(F: torch.Tensor, A1: torch.Tensor, A2: torch.Tensor) -
 
 # Reference for the sign of F: [w]× with w = (1, 1, 0), so <F, W> = F13 − F23 − F31 + F32. See normalize_fundamental.
 _SIGN_REFERENCE = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0), (-1.0, 1.0, 0.0))
+_SIGN_REFERENCE_ARRAY = np.array(_SIGN_REFERENCE)
 
 
 def check_nondegenerate(F: torch.Tensor, eps: float = 1e-12) -> None:
@@ -150,6 +152,32 @@ def normalize_fundamental(F: torch.Tensor, eps: float = 1e-12, strict: bool = Fa
     W = F.new_tensor(_SIGN_REFERENCE)
     sign = torch.where((F * W).sum(dim=(-2, -1)) < 0, -1.0, 1.0).to(F)
     return F * sign.detach()[..., None, None]
+
+
+def normalize_fundamental_array(F: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+    """:func:`normalize_fundamental` with ``strict=True`` of one float64 numpy F, for the data loader.
+
+    The same scale and sign rule, without the per-call overhead of small torch operations (an item's F is one
+    3×3 matrix); equal to :func:`normalize_fundamental` up to float64 rounding.
+
+    Args:
+        F: ``(3, 3)`` float64 fundamental matrix of any scale.
+        eps: smallest accepted Frobenius norm.
+
+    Returns:
+        ``(3, 3)`` float64 with ‖F‖_F = 1 and ⟨F, W⟩ >= 0 (a new array).
+
+    Raises:
+        ValueError: as :func:`check_nondegenerate`, for ‖F‖_F <= eps (a zero baseline) or a non-finite F.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    if F.shape != (3, 3):
+        raise ValueError(f"F must be a (3, 3) array, got shape {F.shape}")
+    norm = float(np.sqrt((F * F).sum()))
+    if not norm > eps:
+        check_nondegenerate(torch.from_numpy(F), eps)  # raises, with its message
+    F = F / norm
+    return -F if float((F * _SIGN_REFERENCE_ARRAY).sum()) < 0 else F
 
 
 def rank2_fundamental(params: torch.Tensor) -> torch.Tensor:
