@@ -210,7 +210,8 @@ class FundamentalDeviceAugment(DeviceAugment):
     from the worker unchanged.
 
     Input batch, beyond :class:`DeviceAugment`'s: ``src1``, ``src2`` ``(B, S, S, 3)`` uint8, the two views at
-    ``image_size`` (one ``S`` for every item of a dataset: its views are rows of one image array).
+    ``image_size`` (one ``S`` for every item of a dataset: its views are rows of one image array), or, as the
+    dataset sends them, just their crop windows (``S`` = crop, ``crop_xy`` zero: fewer bytes through the loader).
     """
 
     def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:

@@ -156,7 +156,8 @@ class FundamentalPairDataset(Dataset):
         jitter: photometric augmentation of training items (each view independently); never applied to
             evaluation items. It changes pixel values only, so ``F`` and the points are those of the crop.
         augment_on: ``worker`` crops and jitters each training item here; ``device`` returns instead of
-            ``img1``/``img2`` the two uint8 views ``src1``, ``src2`` ``(S, S, 3)``, ``crop_xy`` ``(2,)`` and the
+            ``img1``/``img2`` the crop windows of the two uint8 views ``src1``, ``src2`` ``(crop, crop, 3)``,
+            ``crop_xy`` ``(2,)`` (zero: the origin of the crop in those windows; ``meta`` has the crop's) and the
             jitter draws ``jitter`` ``(2, 3)``, drawn in the same order, rendered batched on the training device
             by :class:`geo_transfer.data.device_augment.FundamentalDeviceAugment` (every other key, the geometry,
             is computed here on both paths; evaluation items are always rendered here).
@@ -212,8 +213,12 @@ class FundamentalPairDataset(Dataset):
         c = self.crop_size
         if self.train and self.augment_on == "device":
             # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
-            images = {"src1": source_tensor(self.images[rec.index1]), "src2": source_tensor(self.images[rec.index2]),
-                      "crop_xy": torch.tensor([x0, y0]), "jitter": jitter_params(self.jitter, rng),
+            # Only the crop windows travel to the main process (a loader worker's rate is bound by the bytes it
+            # sends): the renderer crops them at (0, 0), which is the identity.
+            window = (slice(y0, y0 + c), slice(x0, x0 + c))
+            images = {"src1": source_tensor(self.images[rec.index1][window]),
+                      "src2": source_tensor(self.images[rec.index2][window]),
+                      "crop_xy": torch.zeros(2, dtype=torch.int64), "jitter": jitter_params(self.jitter, rng),
                       BATCH_KEY: self.device_augment}
         else:
             img1 = np.asarray(self.images[rec.index1][y0 : y0 + c, x0 : x0 + c])
