@@ -83,7 +83,7 @@ def _resize_map(wh: tuple[int, int], size: int) -> np.ndarray:
 def pair_maps(record: PairRecord, size: int, x0: int, y0: int) -> tuple[np.ndarray, np.ndarray]:
     """``(3, 3)`` float64 pixel maps A1, A2 from the source images to the crop at ``(x0, y0)`` of their ``size`` resize.
 
-    A_i = crop @ resize_i (:func:`crop_matrix`, :func:`resize_matrix`): the resize's scale and its shift minus
+    A_i = crop @ resize_i (:func:`~geo_transfer.geometry.image_transforms.crop_matrix`, :func:`resize_matrix`): the resize's scale and its shift minus
     ``(x0, y0)``, the same numbers as that product.
     """
     maps = []
@@ -110,7 +110,8 @@ def crop_fundamental(record: PairRecord, A1: np.ndarray, A2: np.ndarray) -> Tens
 
 def map_points(A: np.ndarray, pts: Points | np.ndarray) -> np.ndarray:
     """``(N, 2)`` float64 source pixels mapped by a :func:`pair_maps` map: x' = sx·x + tx, y' = sy·y + ty, the same
-    operations (and so the same float64 numbers) as :func:`transform_points` for such a map."""
+    operations (and so the same float64 numbers) as
+    :func:`~geo_transfer.geometry.image_transforms.transform_points` for such a map."""
     pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
     return pts * A[(0, 1), (0, 1)] + A[:2, 2]
 
