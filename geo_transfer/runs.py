@@ -579,8 +579,8 @@ FROM_STORED = {
     "evaluate": ("backbone", "encoder", "task", "finetune", "optim", "seed"),
     "init": ("backbone", "encoder", "task.head"),
 }
-#: Keys inside those that the new run still chooses: what trains (``backbone.freeze_blocks``, ``backbone.frozen``:
-#: :data:`geo_transfer.models.freezing.FREEZING_KEYS`) is the target run's own; ``backbone.pretrained`` is off since
+#: Keys inside those that the new run still chooses: what trains (``backbone.freeze_blocks``, ``backbone.frozen``,
+#: ``backbone.freeze_stem``: :data:`geo_transfer.models.freezing.FREEZING_KEYS`) is the target run's own; ``backbone.pretrained`` is off since
 #: the weights come from the checkpoint.
 KEEP_FROM_RUN = {"evaluate": (), "init": tuple(f"backbone.{key}" for key in FREEZING_KEYS)}
 SET_FOR_USE = {"evaluate": {}, "init": {"backbone.pretrained": False}}

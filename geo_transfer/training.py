@@ -299,12 +299,17 @@ def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     another data config (``data=kitti``: that config as composed); overrides of single data keys
     (``data.n=...``, ``data.num_workers=0``) apply on top of the checkpoint's data settings.
     Everything else (paths, trainer, test) comes from ``cfg``.
+
+    Raises:
+        ConfigError: an override of the model (``task.max_angle_deg=45``, ``backbone=...``) that the
+            checkpoint's value would silently overrule.
     """
     if not cfg.get("ckpt_path"):
         return cfg
     trained = OmegaConf.create(load_checkpoint(cfg.ckpt_path)[CONFIG_KEY])
     out = runs.model_config(trained, cfg.copy(), "evaluate")
     keys = [o.lstrip("+").split("=")[0] for o in overrides]
+    _check_model_overrides(cfg, out, keys)
     with open_dict(out):
         if "data" not in keys:
             out.data = trained.data
@@ -317,6 +322,22 @@ def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
                 elif key.startswith("data."):
                     OmegaConf.update(out, key, OmegaConf.select(cfg, key), merge=False, force_add=True)
     return out
+
+
+def _check_model_overrides(cfg: DictConfig, out: DictConfig, keys: list[str]) -> None:
+    """Refuse a command-line override of a key that :func:`evaluation_config` takes from the checkpoint, where
+    the checkpoint's value differs (an equal value, e.g. ``task=fmatrix`` for an F checkpoint, is harmless)."""
+    taken = runs.FROM_STORED["evaluate"]
+    for key in keys:
+        if key.startswith("~") or not any(key == k or key.startswith(f"{k}.") for k in taken):
+            continue
+        # a group choice (``backbone=tiny_vit``, ``task=fmatrix``) is compared by the name it selects
+        path = f"{key}.name" if OmegaConf.is_dict(OmegaConf.select(cfg, key)) else key
+        given, stored = OmegaConf.select(cfg, path, default=None), OmegaConf.select(out, path, default=None)
+        if given != stored:
+            raise ConfigError(
+                f"{path}={given} cannot apply: evaluating ckpt_path={cfg.ckpt_path} rebuilds the trained model, "
+                f"whose {path} is {stored} ({', '.join(taken)} come from the checkpoint); drop {key}")
 
 
 def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, Any]:

@@ -21,6 +21,7 @@ from geo_transfer.data import (
 )
 from geo_transfer.data.kitti_datamodule import KittiDataModule
 from geo_transfer.data.subsets import subset_windows
+from geo_transfer.checkpoints import CONFIG_KEY, load_checkpoint
 from geo_transfer.errors import ConfigError, DataError, DataKeyError, DataNotFoundError, GeoTransferError
 from geo_transfer.models.backbones import WeightsNotFoundError, create_backbone
 from geo_transfer.models.tasks import make_task
@@ -457,6 +458,24 @@ def test_evaluate_refuses_a_data_range_the_checkpoint_was_not_trained_for(traine
     _refused(_main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.max_angle_deg=45"], run,
                    monkeypatch, capsys),
              r"data\.max_angle_deg=45 disagrees with task\.max_angle_deg=30.*task comes from ckpt_path=.*drop data\.", run)
+
+
+def test_evaluate_refuses_a_model_override_the_checkpoint_would_overrule(trained, tmp_path):
+    from geo_transfer.training import evaluation_config
+
+    best = trained / "checkpoints" / "best.ckpt"
+    stored = load_checkpoint(best)[CONFIG_KEY]
+    for override, key in (("task.max_angle_deg=45", "task.max_angle_deg"), ("backbone=tiny_vit", "backbone.name"),
+                          ("seed=99", "seed")):
+        args = [f"ckpt_path={best}", override]
+        with pytest.raises(ConfigError, match=rf"{re.escape(key)}=\S+ cannot apply: .*whose {re.escape(key)} is "
+                                              rf".*; drop {re.escape(override.split('=')[0])}$"):
+            evaluation_config(compose(args, tmp_path, config_name="eval"), args)
+    # the checkpoint's own values are harmless
+    same = [f"ckpt_path={best}", f"task={stored['task']['name']}", f"backbone={stored['backbone']['name']}",
+            f"task.max_angle_deg={stored['task']['max_angle_deg']}"]
+    out = evaluation_config(compose(same, tmp_path, config_name="eval"), same)
+    assert out.task.max_angle_deg == stored["task"]["max_angle_deg"]
 
 
 # --- user errors of every area: the project's error type, one error line and exit 2 on every command line ------

@@ -134,13 +134,15 @@ def test_atomic_checkpoint_keeps_the_old_file_when_writing_fails(tmp_path, monke
 
 def test_cross_domain_adopts_the_source_network(tmp_path):
     source = OmegaConf.to_container(
-        compose(["experiment=kitti_grid", "backbone=tiny_vit", "encoder.features=spatial", "task.head.hidden=[64,32]"],
-                tmp_path), resolve=True)
+        compose(["experiment=kitti_grid", "backbone=tiny_vit", "encoder.features=spatial", "task.head.hidden=[64,32]",
+                 "backbone.freeze_stem=true"], tmp_path), resolve=True)
     cfg = compose(["experiment=cross_domain", "backbone=tiny_resnet", "backbone.freeze_blocks=2", "init_ckpt=x.ckpt"],
                   tmp_path)
+    assert cfg.backbone.freeze_stem is False
     assert adopt_source_model(cfg, source) == "kitti"
     assert cfg.source == "kitti" and cfg.backbone.name == "tiny_vit"
     assert cfg.backbone.pretrained is False and cfg.backbone.freeze_blocks == 2  # freezing stays the target's
+    assert cfg.backbone.freeze_stem is False  # the source froze its stem; this run's own choice wins
     assert cfg.encoder.features == "spatial" and list(cfg.task.head.hidden) == [64, 32]
     rigid = OmegaConf.to_container(compose(["experiment=rigid_grid"], tmp_path), resolve=True)
     with pytest.raises(ValueError, match="trained on task 'rigid'"):

@@ -26,7 +26,7 @@ FINETUNE_MODES = ("full", "head_conv", "head")
 
 #: Backbone config keys that say what trains rather than what the network is: a run that starts from a
 #: stored network (cross-domain ``init_ckpt``) keeps its own (:data:`geo_transfer.runs.KEEP_FROM_RUN`).
-FREEZING_KEYS = ("freeze_blocks", "frozen")
+FREEZING_KEYS = ("freeze_blocks", "frozen", "freeze_stem")
 
 
 def frozen_groups(groups: Sequence[Sequence[str]], freeze_blocks: int = 0, frozen: bool = False,
