@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from hydra.utils import get_class
 
+from geo_transfer.checkpoints import CONFIG_KEY, load_checkpoint
 from geo_transfer.data import (
     correspondences,
     fmatrix_pairs,
@@ -21,7 +22,6 @@ from geo_transfer.data import (
 )
 from geo_transfer.data.kitti_datamodule import KittiDataModule
 from geo_transfer.data.subsets import subset_windows
-from geo_transfer.checkpoints import CONFIG_KEY, load_checkpoint
 from geo_transfer.errors import ConfigError, DataError, DataKeyError, DataNotFoundError, GeoTransferError
 from geo_transfer.models.backbones import WeightsNotFoundError, create_backbone
 from geo_transfer.models.tasks import make_task
