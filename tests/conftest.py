@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from lightning.pytorch import Callback as _LightningCallback
 
+import geo_transfer.runs  # noqa: F401  (registers the config resolvers, e.g. ${backbone_spec:...}, as train.py does)
+
 ROOT = Path(__file__).resolve().parents[1]
 CONF_DIR = ROOT / "conf"
 # The real data slices live beside the project in CI and on developer machines, never inside it.

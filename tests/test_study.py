@@ -100,12 +100,16 @@ def test_mini_study_end_to_end(tmp_path, monkeypatch):
     assert len(others()) == N_JOBS - 1 and all((j / "metrics.json").is_file() for j in others())
     stamps = {j: (j / "metrics.json").stat().st_mtime_ns for j in others()}
 
-    # 2. The same sweep again: completed jobs are skipped, the killed one resumes from its last.ckpt.
+    # 2. The same sweep again: completed jobs are not even started (the launcher leaves them out), the
+    #    killed one resumes from its last.ckpt.
+    launched = ""
     for half in HALVES:
         again = subprocess.run(_command(*half), cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
         assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-3000:]
+        launched += again.stdout + again.stderr
     assert {j: (j / "metrics.json").stat().st_mtime_ns for j in others()} == stamps
-    assert all("skipped" in (j / "train.log").read_text() for j in others())
+    assert all(f"completed ({j} holds metrics.json): not submitted" in launched for j in others()), launched[-3000:]
+    assert f"completed ({victim} holds metrics.json)" not in launched
     assert f"resuming from {victim / 'checkpoints' / 'last.ckpt'}" in (victim / "train.log").read_text()
     resumed = json.loads((victim / "metrics.json").read_text())
 
