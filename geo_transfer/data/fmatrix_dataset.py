@@ -212,18 +212,17 @@ class FundamentalPairDataset(Dataset):
         A1, A2 = pair_maps(rec, self.size, x0, y0)
         F = crop_fundamental(rec, A1, A2)
         c = self.crop_size
+        window = (slice(y0, y0 + c), slice(x0, x0 + c))
         if self.train and self.augment_on == "device":
             # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
             # Only the crop windows travel to the main process (a loader worker's rate is bound by the bytes it
             # sends): the renderer crops them at (0, 0), which is the identity.
-            window = (slice(y0, y0 + c), slice(x0, x0 + c))
             images = {"src1": source_tensor(self.images[rec.index1][window]),
                       "src2": source_tensor(self.images[rec.index2][window]),
                       "crop_xy": torch.zeros(2, dtype=torch.int64), "jitter": jitter_params(self.jitter, rng),
                       BATCH_KEY: self.device_augment}
         else:
-            img1 = np.asarray(self.images[rec.index1][y0 : y0 + c, x0 : x0 + c])
-            img2 = np.asarray(self.images[rec.index2][y0 : y0 + c, x0 : x0 + c])
+            img1, img2 = np.asarray(self.images[rec.index1][window]), np.asarray(self.images[rec.index2][window])
             if self.train and self.jitter is not None:
                 img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
             images = {"img1": to_tensor(img1, self.mean, self.std), "img2": to_tensor(img2, self.mean, self.std)}
