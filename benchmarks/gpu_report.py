@@ -1,6 +1,6 @@
-"""The GPU check's files as Markdown, with the cost plan of the paper's grids, and the README's GPU table.
+"""The GPU check's files as Markdown, with the cost plan of the paper's grids, and the GPU table of docs/performance.md.
 
-    python benchmarks/gpu_report.py DIR [--update README.md] [--grids rigid_grid ...] [--variant "k=v ..."]
+    python benchmarks/gpu_report.py DIR [--update docs/performance.md] [--grids rigid_grid ...] [--variant "k=v ..."]
 
 ``DIR`` holds the files ``scripts/gpu_check.sh`` writes: ``throughput.json`` (``benchmarks/throughput.py
 --gpu-table``), ``compile.json`` (the same with ``--compile both``), ``loaders.json`` (``--loader-paths``) and

@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from geo_transfer.errors import GeoTransferError
+from geo_transfer.errors import GeoTransferError, report_user_error, run_command
 from geo_transfer.results.collect import collect_runs
 
 #: Columns two runs of the comparison must share; otherwise the table would compare different experiments.
@@ -87,7 +87,8 @@ def _hydra_callback_base() -> type:
 class DemoTable(_hydra_callback_base()):
     """Hydra callback: at the end of the demo multirun, print :func:`demo_table` and save it as ``table.md``.
 
-    A run that failed, or runs that cannot be compared, end the command with status 1 and the reason.
+    A run that failed, or runs that cannot be compared, end the command with the reason as one ``error:`` line and
+    status 2, as every command line of the project (:mod:`geo_transfer.errors`).
     """
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
@@ -95,8 +96,7 @@ class DemoTable(_hydra_callback_base()):
         try:
             table = demo_table(sweep_dir)
         except DemoError as e:
-            print(f"error: {e}", file=sys.stderr)
-            sys.exit(1)
+            sys.exit(report_user_error(e))
         (sweep_dir / "table.md").write_text(table + "\n")
         print("\n" + table)
 
@@ -106,12 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     if len(args) != 1:
         print("usage: python -m geo_transfer.demo SWEEP_DIR", file=sys.stderr)
         return 2
-    try:
+
+    def show() -> int:
         print(demo_table(args[0]))
-    except (DemoError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    return 0
+        return 0
+
+    return run_command(show)
 
 
 if __name__ == "__main__":

@@ -1,9 +1,10 @@
 """The project's own error types: input a user can fix (a config value, a data file, a checkpoint).
 
-Each is a ``ValueError``, so callers that catch ``ValueError`` keep working. Every command line (``train.py`` and
-``evaluate.py`` through :mod:`geo_transfer.cli`, ``python -m geo_transfer.results``, ``python -m geo_transfer.sweeps
-plan``) prints any of them as one ``error:`` line and exits with status 2 (:func:`report_user_error`). Everything
-else keeps its traceback: that is a bug to see.
+Each is a ``ValueError``, so callers that catch ``ValueError`` keep working. Every command line prints any of them
+as one ``error:`` line and exits with status 2 (:func:`report_user_error`, :func:`run_command`): ``train.py`` and
+``evaluate.py`` (through the run package's command-line wrapper), ``python -m geo_transfer.results``, ``… .sweeps
+plan``, ``… .data``, ``… .models.backbones`` and ``… .demo``. Everything else keeps its traceback and exits with
+status 1: that is a bug to see.
 """
 
 from __future__ import annotations

@@ -153,8 +153,8 @@ def test_markdown_and_cost_plan_come_from_the_json(dry_run, tmp_path):
     assert "| `mini_study` | trainer.max_steps=16 | 16 | 256 |" in text
 
 
-def test_readme_holds_one_gpu_table_block():
-    text = (ROOT / "README.md").read_text()
+def test_the_performance_doc_holds_one_gpu_table_block():
+    text = (ROOT / "docs" / "performance.md").read_text()
     assert text.count(report.BEGIN) == 1 and text.count(report.END) == 1
     assert text.index(report.BEGIN) < text.index(report.END)
 

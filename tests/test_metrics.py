@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from geo_transfer.metrics import SED, AngleMAEDeg, ShiftL2Px
@@ -41,3 +42,21 @@ def test_sed_skips_pairs_without_points():
     assert int(m.count) == 1 and int(m.skipped) == 1
     # Rectified stereo: both epipolar lines are horizontal, each point is 1 px off: SED = 1 + 1.
     assert math.isclose(float(m.compute()), 2.0, rel_tol=1e-6)  # eps in the denominators
+
+
+def test_a_metrics_direction_is_its_classes():
+    """The results package reads which way a metric is better from the metric's class: every error of both tasks
+    (and of the pose) falls, the pose AUCs rise at any threshold, and a name the project never records is an error,
+    not a guess."""
+    from geo_transfer.errors import GeoTransferError
+    from geo_transfer.models.tasks import TASKS, higher_is_better
+    from geo_transfer.results.collect import lower_is_better
+
+    errors = ("shift_l2_px", "angle_mae_deg", "sed", "ad", "sampson", "sed_pooled", "ad_pooled", "rot_err_deg",
+              "t_err_deg", "pose_failed", "loss", "failed_pairs")
+    assert all(lower_is_better(key) for key in errors)
+    assert not any(lower_is_better(f"pose_auc@{t}") for t in (5, 10, 20, 7.5))
+    recorded = {key for task in TASKS.values() for key in task().make_metrics()}
+    assert recorded <= {*errors, "pose_auc@5", "pose_auc@10", "pose_auc@20", "pose_skipped_small_t"}
+    with pytest.raises(GeoTransferError, match="'accuracy' is none this project records"):
+        higher_is_better("accuracy")

@@ -645,3 +645,17 @@ def test_init_curves_one_line_per_initialization(tmp_path):
     _assert_png(paths[0])
     # without a random-init twin there is nothing to compare: skipped, no file
     assert plot_init_curves(df[df["pretrained"]], tmp_path / "none", "sed") == []
+
+
+def test_a_record_names_its_backbone_or_its_baseline(tmp_path):
+    """A baseline evaluation (``backbone`` null, ``baseline`` set) is a valid record; one that names neither is
+    malformed, and the message says what it lacks."""
+    record = {"task": "rigid", "data": "sample", "n_train": 8, "test": {"shift_l2_px": 7.0}}
+    for name, fields in (("zero", {"backbone": None, "baseline": "zero"}), ("neither", {"backbone": None})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps({**record, **fields}))
+    collection = collect_runs([tmp_path])
+    assert list(collection.df["baseline"]) == ["zero"]
+    (malformed,) = collection.malformed
+    assert malformed.path.parent.name == "neither"
+    assert "missing required key(s) backbone (or baseline, for a baseline evaluation)" in malformed.error

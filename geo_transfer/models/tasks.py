@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from geo_transfer.errors import ConfigError
+from geo_transfer.errors import ConfigError, GeoTransferError
 from geo_transfer.geometry.rigid import denormalize_rigid
 from geo_transfer.metrics import (
     POSE_METRIC_KEYS,
@@ -18,6 +18,7 @@ from geo_transfer.metrics import (
     AlgebraicDistance,
     AlgebraicPooled,
     AngleMAEDeg,
+    PoseAUC,
     SampsonDistance,
     SEDPooled,
     ShiftL2Px,
@@ -119,3 +120,38 @@ def make_task(cfg: dict) -> RigidTask | FundamentalTask:
     if name not in TASKS:
         raise ConfigError(f"task={name!r} is unknown; choose one of {', '.join(TASKS)}")
     return TASKS[name](**{k: v for k, v in cfg.items() if k != "name"})
+
+
+#: Values a run records beside its metrics that are no :class:`~torchmetrics.Metric` object, so have no class to
+#: ask: the loss terms (``test.loss``; ``mse``, ``huber``, ``sed_loss`` in the logs) and a baseline's count of pairs
+#: it failed on (``failed_pairs``). All are minimized.
+MINIMIZED_KEYS = ("loss", "mse", "huber", "sed_loss", "failed_pairs")
+
+
+def _metric_classes() -> dict[str, type]:
+    """The class of every metric a run records, by its ``metrics.json`` key: the metrics of every task, the pose
+    metrics included."""
+    out: dict[str, type] = {}
+    for task in TASKS.values():
+        kwargs = {"pose_metrics": True} if task is FundamentalTask else {}
+        out.update({key: type(metric) for key, metric in task(**kwargs).make_metrics().items()})
+    return out
+
+
+def higher_is_better(key: str) -> bool:
+    """Whether a larger value of the metric recorded as ``key`` is better, as its class declares
+    (``Metric.higher_is_better``); the :data:`MINIMIZED_KEYS` are minimized. A pose AUC at any threshold
+    (``pose_auc@<t>``) is the class of the task's AUCs.
+
+    Raises:
+        GeoTransferError: ``key`` is no metric this project records (the message lists those it does).
+    """
+    if key in MINIMIZED_KEYS:
+        return False
+    if key.startswith("pose_auc@"):
+        return bool(PoseAUC.higher_is_better)
+    classes = _metric_classes()
+    if key not in classes:
+        raise GeoTransferError(f"metric {key!r} is none this project records; known: "
+                               f"{', '.join([*classes, *MINIMIZED_KEYS])}")
+    return bool(classes[key].higher_is_better)

@@ -26,6 +26,7 @@ import pandas as pd
 import yaml
 
 from geo_transfer.errors import DataNotFoundError
+from geo_transfer.models.tasks import higher_is_better
 from geo_transfer.runs import (
     FAILED_FILE,
     INTERRUPTED_FILE,
@@ -77,10 +78,8 @@ GROUP_COLUMNS = ("task", "data", "pairing")
 
 _INT_COLUMNS = ("params", "trainable", "params_total", "n_train", "split", "seed", "freeze_blocks")
 _BOOL_COLUMNS = ("frozen", "zero_shot", "not_learning")
-_REQUIRED_KEYS = ("task", "data", "backbone", "n_train", "test")
-# Metric-name fragments for which a larger value is better; every error metric of this project
-# (sed, ad, sampson, shift_l2_px, angle_mae_deg, loss) is lower-is-better.
-_HIGHER_IS_BETTER = ("acc", "auc", "precision", "recall", "inlier", "success")
+#: Keys every record has; a model run also names its ``backbone``, a baseline evaluation its ``baseline``.
+_REQUIRED_KEYS = ("task", "data", "n_train", "test")
 
 
 @dataclass(frozen=True)
@@ -234,8 +233,9 @@ def metrics_row(record: RunRecord | Mapping[str, Any], run_dir: Path) -> dict[st
     if not isinstance(record, RunRecord):
         record = RunRecord.from_dict(record, where)
     baseline = record.baseline if record.backbone is None else None  # an evaluate.py baseline=... record
-    missing = [key for key in _REQUIRED_KEYS if key != "test" and getattr(record, key) is None
-               and not (key == "backbone" and baseline)]
+    missing = [key for key in _REQUIRED_KEYS if key != "test" and getattr(record, key) is None]
+    if record.backbone is None and baseline is None:
+        missing.append("backbone (or baseline, for a baseline evaluation)")
     if missing:
         raise RecordError(f"{where}: missing required key(s) {', '.join(missing)}")
     params = record.params or {}
@@ -394,8 +394,9 @@ def baseline_values(
 
 
 def lower_is_better(metric: str) -> bool:
-    """Whether a smaller value of ``metric`` is better (true for every error metric of this project)."""
-    return not any(fragment in metric.lower() for fragment in _HIGHER_IS_BETTER)
+    """Whether a smaller value of ``metric`` is better, as the metric's class declares
+    (:func:`geo_transfer.models.tasks.higher_is_better`): true for every error metric, false for the pose AUCs."""
+    return not higher_is_better(metric)
 
 
 def resolve_metric(df: pd.DataFrame, requested: str | None = None) -> str | None:
