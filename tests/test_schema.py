@@ -71,9 +71,9 @@ def test_a_key_without_a_type_is_found(composed):
 
 
 def _readme_keys() -> list[str]:
-    """The config keys the README sets or names: ``key=value`` and `` `data.num_workers` `` (a group choice such
-    as ``data=kitti`` and Hydra's own keys left out)."""
-    text = (ROOT / "README.md").read_text()
+    """The config keys the README and ``docs/`` set or name: ``key=value`` and `` `data.num_workers` `` (a group
+    choice such as ``data=kitti`` and Hydra's own keys left out)."""
+    text = "\n".join(p.read_text() for p in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))])
     found = re.findall(r"(?<![\w.+/-])([a-z_]+(?:\.[a-z_0-9@]+)*)=", text)
     found += re.findall(r"`([a-z_]+(?:\.[a-z_0-9@]+)+)`", text)
     return sorted({k for k in found if k not in GROUPS and not k.startswith("hydra.")})
