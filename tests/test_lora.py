@@ -191,7 +191,7 @@ def test_metrics_record_the_adapters_and_evaluate_rebuilds_the_checkpoint(tmp_pa
     assert e["test"] == pytest.approx(m["test"], rel=1e-6)
 
 
-@pytest.mark.slow  # three LoRA runs; the fast suite keeps one (above), and resume is tested on every tower fast elsewhere
+@pytest.mark.slow  # three LoRA runs; the fast suite keeps one (above), and tests/test_last_checkpoint.py resumes a plain run
 def test_resume_is_bit_identical(tmp_path, monkeypatch, caplog):
     import logging
 
