@@ -49,7 +49,7 @@ from torch.utils.data import DataLoader  # noqa: E402
 import geo_transfer.runs  # noqa: E402,F401  (registers the config resolvers)
 from geo_transfer.baselines.eight_point import eight_point_predictor  # noqa: E402
 from geo_transfer.baselines.simple import constant_predictor, gt_predictor  # noqa: E402
-from geo_transfer.data.base import collate_pairs  # noqa: E402
+from geo_transfer.data.pairs.base import collate_pairs  # noqa: E402
 from geo_transfer.plan import CONF_DIR  # noqa: E402
 from geo_transfer.training import build_module  # noqa: E402
 
@@ -292,15 +292,19 @@ def planar_pairs(n: int, points: int = 96) -> dict[str, torch.Tensor]:
     ``pts_mask``, ``K1``, ``K2``, ``R``, ``t`` (float64), as the F items hold them, without rendering images."""
     import numpy as np
 
-    from geo_transfer.data.fmatrix_dataset import (
+    from geo_transfer.data.pairs.fmatrix_dataset import (
         PairRecord,
         crop_fundamental,
-        map_points,
         pair_cameras,
         pair_maps,
-        points_in_crop,
     )
-    from geo_transfer.data.planar_scenes import PlanarSceneConfig, sample_scene, scene_points, scene_rng
+    from geo_transfer.data.planar.planar_scenes import (
+        PlanarSceneConfig,
+        sample_scene,
+        scene_points,
+        scene_rng,
+    )
+    from geo_transfer.geometry.image_transforms import map_points, points_in_crop
 
     cfg, size, crop = PlanarSceneConfig(), 256, 224
     x0 = (size - crop) // 2

@@ -56,9 +56,9 @@ sys.path.insert(0, str(ROOT))
 import lightning as L  # noqa: E402
 import torch  # noqa: E402
 
-from geo_transfer.data.base import EpochItems, PairDataModule, TrainSampler  # noqa: E402
-from geo_transfer.data.device_augment import apply_device_augment  # noqa: E402
-from geo_transfer.data.sample_datamodule import SampleData  # noqa: E402
+from geo_transfer.data.pairs.base import EpochItems, PairDataModule, TrainSampler  # noqa: E402
+from geo_transfer.data.pairs.device_augment import apply_device_augment  # noqa: E402
+from geo_transfer.data.sample.sample_datamodule import SampleData  # noqa: E402
 from geo_transfer.models.backbones import PAPER_BACKBONES  # noqa: E402
 from geo_transfer.models.module import GeoTransferModule  # noqa: E402
 
@@ -217,7 +217,7 @@ def bench_fmatrix(batch_size: int, steps: int) -> None:
 
 def kitti_datamodule(kitti_root: Path, batch_size: int, num_workers: int, *, cache_dir: str, **kw):
     """Set up frames 0-20 of KITTI sequence 01 (the shared slice) as train, val and test, in one few-shot part."""
-    from geo_transfer.data.kitti_datamodule import KittiDataModule
+    from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
 
     dm = KittiDataModule(root=str(kitti_root), train_sequences=["01"], val_sequences=["01"], test_sequences=["01"],
                          frame_range=[0, 21], n_splits=1, batch_size=batch_size, num_workers=num_workers,

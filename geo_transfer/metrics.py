@@ -160,7 +160,7 @@ def update_pose_metrics(metrics, F: Tensor, batch: dict) -> None:
     """Recover each pair's pose from ``F`` ``(B, 3, 3)`` and update the :func:`pose_metrics` in ``metrics``.
 
     ``batch`` holds ``K1``, ``K2``, ``R``, ``t``, ``pts1``, ``pts2``, ``pts_mask`` (see
-    :mod:`~geo_transfer.data.fmatrix_dataset`). A pair whose GT translation is zero has no direction to compare
+    :mod:`~geo_transfer.data.pairs.fmatrix_dataset`). A pair whose GT translation is zero has no direction to compare
     with: it is left out of ``t_err_deg`` and the AUCs and counted in ``pose_skipped_small_t``. A pair whose
     pose cannot be recovered (a failed estimate) is counted in ``pose_failed`` and enters the AUCs with an
     infinite error.

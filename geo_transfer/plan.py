@@ -6,7 +6,7 @@ steps the training budget allows (``budget``, :func:`geo_transfer.budget.epochs_
 ``budget.mode=epochs`` the steps are an upper bound: early stopping may end a job sooner.
 
 A ``data.ratio`` job (the KITTI grids' axis) is sized from the benchmark's sequence lengths
-(:data:`geo_transfer.data.kitti_datamodule.SEQUENCE_FRAMES`): ``max(8, int(frames * ratio))`` pairs per training
+(:data:`geo_transfer.data.kitti.kitti_datamodule.SEQUENCE_FRAMES`): ``max(8, int(frames * ratio))`` pairs per training
 sequence, as the data module takes them. With the authors' stopping rule (``budget.stopping=authors``) a job may run
 up to twice its epochs; the steps shown are the budget's ``N`` epochs, the cap is printed beside the total.
 
@@ -72,7 +72,7 @@ def _world_size(cfg: DictConfig) -> int:
 def steps_per_epoch(n: int, batch_size: int, world: int = 1) -> int:
     """Optimizer steps of one epoch of ``n`` pairs at ``batch_size`` per process on ``world`` processes.
 
-    As the training loader does (:meth:`geo_transfer.data.base.PairDataModule.train_dataloader`): each rank gets
+    As the training loader does (:meth:`geo_transfer.data.pairs.base.PairDataModule.train_dataloader`): each rank gets
     ``ceil(n / world)`` items and drops its last incomplete batch unless the set fits in one batch.
     """
     per_rank = math.ceil(n / world)
@@ -82,8 +82,9 @@ def steps_per_epoch(n: int, batch_size: int, world: int = 1) -> int:
 def ratio_pairs(cfg: DictConfig, ratio: float) -> int | None:
     """Training pairs of a ``data.ratio`` job from the benchmark's sequence lengths (``None``: not KITTI, a frame
     range, or a sequence of unknown length): the authors' window of each training sequence, summed."""
-    from geo_transfer.data.fmatrix_pairs import AUTHORS_MIN_WINDOW, frame_gaps
-    from geo_transfer.data.kitti_datamodule import SEQUENCE_FRAMES
+    from geo_transfer.data.kitti.kitti_datamodule import SEQUENCE_FRAMES
+    from geo_transfer.data.pairs.fmatrix_pairs import AUTHORS_MIN_WINDOW
+    from geo_transfer.data.pairs.view_pairs import frame_gaps
 
     data = cfg.data
     if not str(data.get("_target_", "")).endswith("KittiDataModule") or data.get("frame_range") is not None:

@@ -14,7 +14,7 @@ Adding a key is one line in :data:`SCHEMA`, e.g.::
 
 A key is a dotted path; ``*`` stands for one level (``callbacks.*.monitor``). An entry whose type is a mapping
 (:func:`mapping`) covers everything under its key (``data.scene``: the planar-scene settings, which
-:class:`~geo_transfer.data.planar_scenes.PlanarSceneConfig` checks itself). Keys under ``hydra`` are Hydra's.
+:class:`~geo_transfer.data.planar.planar_scenes.PlanarSceneConfig` checks itself). Keys under ``hydra`` are Hydra's.
 """
 
 from __future__ import annotations
@@ -28,11 +28,11 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from geo_transfer.data.correspondences import SED_RESOLUTIONS
-from geo_transfer.data.device_augment import AUGMENT_ON
-from geo_transfer.data.fmatrix_pairs import CROPS, PAIRINGS
-from geo_transfer.data.rigid_pairs import OUTSIDE
-from geo_transfer.data.subsets import SUBSET_MODES
+from geo_transfer.data.pairs.correspondences import SED_RESOLUTIONS
+from geo_transfer.data.pairs.device_augment import AUGMENT_ON
+from geo_transfer.data.pairs.fmatrix_pairs import CROPS, PAIRINGS
+from geo_transfer.data.pairs.rigid_pairs import OUTSIDE
+from geo_transfer.data.pairs.subsets import SUBSET_MODES
 from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import BACKBONES
 from geo_transfer.models.encoder import FEATURES, FUSIONS

@@ -11,7 +11,7 @@ completed jobs out of a submission.
 Resuming gives the same final metrics as an uninterrupted run (on CPU; GPU kernels may not be
 deterministic) because the training order and augmentation are pure functions of
 ``(seed, epoch, item)`` and the loader's position is stored in every checkpoint
-(:class:`geo_transfer.data.base.TrainLoader`), and because checkpoints are written atomically
+(:class:`geo_transfer.data.pairs.base.TrainLoader`), and because checkpoints are written atomically
 (:class:`geo_transfer.checkpoints.AtomicCheckpointIO`), so a job killed while saving still leaves its previous
 ``last.ckpt``.
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from geo_transfer.data.images import to_uint8
+from geo_transfer.data.pairs.images import to_uint8
 from geo_transfer.geometry.rigid import denormalize_rigid, image_center, rigid_matrix
 
 TRUE_COLOR, PRED_COLOR = (0, 220, 0), (255, 40, 40)

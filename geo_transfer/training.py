@@ -31,7 +31,7 @@ from geo_transfer.checkpoints import (
     RestoreCheckpointPaths,
     load_checkpoint,
 )
-from geo_transfer.data.check import check_run_data
+from geo_transfer.data.commands.check import check_run_data
 from geo_transfer.errors import ConfigError, GeoTransferError
 from geo_transfer.finite import StopOnNonFinite
 from geo_transfer.models.backbones import weights_record

@@ -161,8 +161,8 @@ def data_tasks(target: str) -> tuple[str, ...] | None:
     """The tasks a data module class provides pairs for (``None``: it takes the task as an argument)."""
     from hydra.utils import get_class
 
-    from geo_transfer.data.fmatrix_pairs import FundamentalDataModule
-    from geo_transfer.data.rigid_pairs import RigidDataModule
+    from geo_transfer.data.pairs.fmatrix_pairs import FundamentalDataModule
+    from geo_transfer.data.pairs.rigid_pairs import RigidDataModule
 
     cls = get_class(target)
     if "task" in (_init_params(target) or ()):

@@ -108,7 +108,7 @@ class StopAtStep(_LightningCallback):
 @pytest.fixture(scope="module")
 def planar_dm(tmp_path_factory):
     """F data on planar scenes over the embedded photos (exact F, cameras and correspondences known)."""
-    from geo_transfer.data.planar_datamodule import PlanarDataModule
+    from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 
     dm = PlanarDataModule(train_photos=["astronaut", "rocket"], val_photos=["camera"],
                           test_photos=["coffee", "chelsea"], n_splits=1, batch_size=4, num_workers=0,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from geo_transfer.budget import apply_budget, budget_callbacks, epochs_for
-from geo_transfer.data.images import build_image_array, gray3
+from geo_transfer.data.pairs.images import build_image_array, gray3
 from geo_transfer.errors import ConfigError
 from geo_transfer.stopping import NotLearning, StoppingRule, not_decreasing, ready_to_break
 from geo_transfer.sweeps import next_seed, retry_dir
@@ -203,7 +203,7 @@ def test_real_kitti_ratio_window_and_val_window(shared_data, tmp_path):
 
 
 def test_eval_jitter_and_random_eval_crops_are_seeded(planar_dm, tmp_path):
-    from geo_transfer.data.planar_datamodule import PlanarDataModule
+    from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 
     kw = dict(train_photos=["astronaut"], val_photos=["camera"], test_photos=["coffee"], n_splits=1, batch_size=2,
               num_workers=0, scene={"train_scenes": 4, "val_scenes": 2, "test_scenes": 2},

@@ -11,17 +11,13 @@ import pytest
 from hydra.utils import get_class
 
 from geo_transfer.checkpoints import CONFIG_KEY, load_checkpoint
-from geo_transfer.data import (
-    correspondences,
-    fmatrix_pairs,
-    images,
-    kitti_io,
-    photos,
-    planar_scenes,
-    sceneflow_io,
-)
-from geo_transfer.data.kitti_datamodule import KittiDataModule
-from geo_transfer.data.subsets import subset_windows
+from geo_transfer.data.flyingthings import sceneflow_io
+from geo_transfer.data.kitti import kitti_io
+from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
+from geo_transfer.data.pairs import correspondences, images, view_pairs
+from geo_transfer.data.pairs.subsets import subset_windows
+from geo_transfer.data.planar import planar_scenes
+from geo_transfer.data.sample import photos
 from geo_transfer.errors import ConfigError, DataError, DataKeyError, DataNotFoundError, GeoTransferError
 from geo_transfer.models.backbones import WeightsNotFoundError, create_backbone
 from geo_transfer.models.tasks import make_task
@@ -301,7 +297,7 @@ def test_damaged_last_checkpoint_falls_back_or_says_how_to_restart(trained, tmp_
 def test_truncated_image_cache_is_rebuilt(tmp_path, caplog):
     import numpy as np
 
-    from geo_transfer.data.images import build_image_array
+    from geo_transfer.data.pairs.images import build_image_array
 
     rng = np.random.default_rng(0)
     pictures = [rng.integers(0, 256, (40, 50, 3), dtype=np.uint8) for _ in range(3)]
@@ -380,7 +376,7 @@ def test_pickled_checkpoint_gets_a_project_message(tmp_path, monkeypatch, capsys
 def test_runs_sharing_a_cache_keep_each_others_entries(tmp_path):
     import numpy as np
 
-    from geo_transfer.data.correspondences import CorrespondenceCache, CorrespondenceConfig
+    from geo_transfer.data.pairs.correspondences import CorrespondenceCache, CorrespondenceConfig
 
     def points(seed):
         rng = np.random.default_rng(seed)
@@ -538,7 +534,7 @@ def _write(path, data: bytes):
                  id="image_missing"),
     pytest.param(lambda t: images.read_image_size(_write(t / "a.png", b"x")), DataError,
                  r"cannot read the image header of .*a\.png", id="image_header"),
-    pytest.param(lambda t: correspondences.read_gray(_write(t / "a.png", b"x")), DataError,
+    pytest.param(lambda t: images.read_gray(_write(t / "a.png", b"x")), DataError,
                  r"cannot decode image .*a\.png", id="image_decode"),
     pytest.param(lambda t: images.Jitter.from_config({"brightnes": 0.1}), ConfigError,
                  r"data\.jitter: unknown keys \['brightnes'\]", id="jitter_key"),
@@ -546,7 +542,7 @@ def _write(path, data: bytes):
                  r"data\.correspondences\.ratio=2: expected 0 < ratio <= 1", id="correspondences_ratio"),
     pytest.param(lambda t: planar_scenes.PlanarSceneConfig.from_dict({"crop": "top"}), ConfigError,
                  r"data\.scene\.crop='top'", id="scene_crop"),
-    pytest.param(lambda t: fmatrix_pairs.frame_gaps("two"), ConfigError, r"data\.frame_gap='two'", id="frame_gap"),
+    pytest.param(lambda t: view_pairs.frame_gaps("two"), ConfigError, r"data\.frame_gap='two'", id="frame_gap"),
     pytest.param(lambda t: KittiDataModule._sequence_name("seq0"), ConfigError, r"KITTI sequence 'seq0'",
                  id="kitti_sequence"),
     pytest.param(lambda t: subset_windows([[0, 1]], 1, 0, 0, "all"), ConfigError, r"data\.subset_mode='all'",

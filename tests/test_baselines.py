@@ -32,7 +32,7 @@ def test_baselines_on_planar_scenes(planar_dm):
 
 def test_estimate_fundamental_agrees_with_gt_points(planar_dm):
     it = planar_dm.test_set[0]
-    from geo_transfer.data.images import to_uint8
+    from geo_transfer.data.pairs.images import to_uint8
 
     a = to_uint8(it["img1"], planar_dm.mean, planar_dm.std)
     b = to_uint8(it["img2"], planar_dm.mean, planar_dm.std)
@@ -45,7 +45,7 @@ def test_estimate_fundamental_agrees_with_gt_points(planar_dm):
 @pytest.mark.realdata
 @pytest.mark.parametrize("pairing", ["stereo", "sequential"])
 def test_baselines_on_the_kitti_slice(shared_data, tmp_path, pairing):
-    from geo_transfer.data.kitti_datamodule import KittiDataModule
+    from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
 
     dm = KittiDataModule(root=str(shared_data / "kitti_odometry"), train_sequences=["01"], val_sequences=["01"],
                          test_sequences=["01"], frame_range=[0, 21], pairing=pairing, n_splits=1, num_workers=0,

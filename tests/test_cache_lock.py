@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from test_correspondences import F_RECTIFIED, write_pair
 
-from geo_transfer.data.build_lock import BuildLock
+from geo_transfer.data.pairs.build_lock import BuildLock
 from geo_transfer.errors import DataError
 
 # A run in a child process: it counts every call of match_pair in a shared log (one line per pair matched,
@@ -23,7 +23,7 @@ CHILD = r"""
 import json, logging, os, sys, time
 from pathlib import Path
 import numpy as np
-import geo_transfer.data.correspondences as c
+import geo_transfer.data.pairs.correspondences as c
 
 logging.basicConfig(level=logging.INFO, format="%(message)s")
 cache_dir, spec, go, calls, delay = sys.argv[1:6]

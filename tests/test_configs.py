@@ -6,14 +6,14 @@ import pytest
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
-from geo_transfer.data.planar_datamodule import PlanarDataModule
-from geo_transfer.data.sample_datamodule import SampleDataModule
+from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
+from geo_transfer.data.sample.sample_datamodule import SampleDataModule
 from geo_transfer.models.backbones import BACKBONES as REGISTRY
 
 from conftest import CONF_DIR, compose
 
 BACKBONES = sorted(p.stem for p in (CONF_DIR / "backbone").glob("*.yaml"))
-DATA = sorted(p.stem for p in (CONF_DIR / "data").glob("*.yaml"))
+DATA = sorted(p.stem for p in (CONF_DIR / "data").glob("*.yaml") if not p.stem.startswith("_"))  # _*: shared blocks
 EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
 
 

@@ -1,4 +1,5 @@
-"""SIFT matching, filtering by the GT F and the on-disk correspondence cache, on synthetic shifted textures."""
+"""The correspondences of real pairs (matching parameters, the on-disk cache, live matching), on synthetic shifted
+textures. The matcher and the GT filter themselves are tested in ``test_matching.py``."""
 
 from __future__ import annotations
 
@@ -9,14 +10,12 @@ import cv2
 import numpy as np
 import pytest
 
-from geo_transfer.data.correspondences import (
+from geo_transfer.data.pairs.correspondences import (
     CorrespondenceCache,
     CorrespondenceConfig,
     LiveCorrespondences,
     PointRequest,
-    filter_by_gt,
     match_pair,
-    sift_matches,
 )
 
 # Rectified stereo: x2ᵀ F x1 = y1 - y2 (up to sign), i.e. corresponding points share their row.
@@ -43,35 +42,6 @@ def write_pair(tmp_path, name: str, shift: int = 6, seed: int = 0, size=(320, 12
     cv2.imwrite(str(f1), a)
     cv2.imwrite(str(f2), b)
     return str(f1), str(f2)
-
-
-def test_sift_matches_recover_a_known_shift():
-    # view 2 = view 1 moved left by 7 px: x2 = x1 - 7, y2 = y1
-    img1, img2 = shifted_pair(320, 120, 7, seed=1)
-    pts1, pts2 = sift_matches(img1, img2, ratio=0.8)
-    assert len(pts1) > 50
-    d = pts2 - pts1
-    assert np.median(np.abs(d[:, 0] + 7)) < 0.1
-    assert np.median(np.abs(d[:, 1])) < 0.1
-    # unrelated images give few ratio-test survivors
-    other = textured_image(320, 120, seed=99)
-    assert len(sift_matches(img1, other)[0]) < 0.2 * len(pts1)
-
-
-def test_filter_by_gt_thresholds_squared_sed_in_mapped_pixels():
-    pts1 = np.array([[10.0, 20.0], [30.0, 40.0], [50.0, 60.0]])
-    # row offsets 0, 0.05 and 0.2 px: SED = 2 * dy² under the rectified F (distance to each line is |dy|)
-    pts2 = pts1 + np.array([[3.0, 0.0], [3.0, 0.05], [3.0, 0.2]])
-    k1, k2 = filter_by_gt(F_RECTIFIED, pts1, pts2, threshold=0.01)
-    np.testing.assert_array_equal(k1, pts1[:2])
-    np.testing.assert_array_equal(k2, pts2[:2])
-    # measured after doubling both images: SED x 4, so 0.05 px (SED 0.02 at scale 2) fails a 0.01 threshold
-    A = np.diag([2.0, 2.0, 1.0])
-    k1, _ = filter_by_gt(F_RECTIFIED, pts1, pts2, threshold=0.01, A1=A, A2=A)
-    np.testing.assert_array_equal(k1, pts1[:1])
-    # the points returned are the unmapped inputs
-    k1, _ = filter_by_gt(F_RECTIFIED, pts1, pts2, threshold=1.0, A1=A, A2=A)
-    np.testing.assert_array_equal(k1, pts1)
 
 
 def test_config_rejects_unknown_and_out_of_range_keys():

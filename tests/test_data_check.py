@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from test_data_kitti import H, W, kitti_dm, make_kitti
 
-from geo_transfer.data import commands, imagenette_official, kitti_official
-from geo_transfer.data.check import check_run_data
+from geo_transfer.data.commands import main as commands
+from geo_transfer.data.commands.check import check_run_data
+from geo_transfer.data.imagenette import imagenette_official
+from geo_transfer.data.kitti import kitti_official
 from geo_transfer.errors import DataError
 from geo_transfer.training import train
 

@@ -8,8 +8,8 @@ import pytest
 import torch
 from test_correspondences import textured_image
 
-from geo_transfer.data.flyingthings_datamodule import FlyingThingsDataModule
-from geo_transfer.data.sceneflow_io import read_pfm, read_sceneflow_camera_data
+from geo_transfer.data.flyingthings.flyingthings_datamodule import FlyingThingsDataModule
+from geo_transfer.data.flyingthings.sceneflow_io import read_pfm, read_sceneflow_camera_data
 from geo_transfer.geometry.camera import blender_to_opencv, relative_pose
 from geo_transfer.geometry.epipolar import symmetric_epipolar_error
 

@@ -11,8 +11,8 @@ import pytest
 import torch
 from test_correspondences import textured_image
 
-from geo_transfer.data.kitti_datamodule import KittiDataModule
-from geo_transfer.data.kitti_io import read_kitti_calib, read_kitti_poses, read_kitti_times
+from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
+from geo_transfer.data.kitti.kitti_io import read_kitti_calib, read_kitti_poses, read_kitti_times
 from geo_transfer.geometry.epipolar import symmetric_epipolar_error
 
 P0_LINE = "P0: 7.188560e+02 0 6.071928e+02 0 0 7.188560e+02 1.852157e+02 0 0 0 1 0"

@@ -2,7 +2,7 @@
 
 Rigid tiles (``data=sample task=rigid``), planar F scenes (``data=sample task=fmatrix``) and real F pairs
 (KITTI layout, ``subset_mode=random``) each pick, for a pool, ``n``, ``split`` and ``subset_seed``, exactly
-the items :func:`~geo_transfer.data.subsets.few_shot_subset` gives on the pool's parts, in the same order.
+the items :func:`~geo_transfer.data.pairs.subsets.few_shot_subset` gives on the pool's parts, in the same order.
 """
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ from __future__ import annotations
 import pytest
 from test_data_kitti import kitti_dm, make_kitti
 
-from geo_transfer.data.base import PairDataModule
-from geo_transfer.data.planar_datamodule import PlanarDataModule
-from geo_transfer.data.sample_datamodule import SampleDataModule
-from geo_transfer.data.subsets import contiguous_parts, few_shot_subset, random_parts, subset_indices
+from geo_transfer.data.pairs.base import PairDataModule
+from geo_transfer.data.pairs.subsets import contiguous_parts, few_shot_subset, random_parts, subset_indices
+from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
+from geo_transfer.data.sample.sample_datamodule import SampleDataModule
 
 CASES = [(None, 0), (3, 1), (2, 0)]  # (n, split)
 SEED = 5

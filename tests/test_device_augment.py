@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from geo_transfer.data.base import collate_pairs
-from geo_transfer.data.device_augment import apply_device_augment, gaussian_kernels
-from geo_transfer.data.fmatrix_dataset import FundamentalPairDataset
-from geo_transfer.data.images import Jitter, resize, to_uint8
-from geo_transfer.data.kitti_datamodule import KittiDataModule
-from geo_transfer.data.photos import load_photo
-from geo_transfer.data.planar_datamodule import PlanarDataModule
-from geo_transfer.data.rigid_pairs import RigidPairDataset
-from geo_transfer.data.sample_datamodule import SampleDataModule
+from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
+from geo_transfer.data.pairs.base import collate_pairs
+from geo_transfer.data.pairs.device_augment import apply_device_augment, gaussian_kernels
+from geo_transfer.data.pairs.fmatrix_dataset import FundamentalPairDataset
+from geo_transfer.data.pairs.images import Jitter, resize, to_uint8
+from geo_transfer.data.pairs.rigid_pairs import RigidPairDataset
+from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
+from geo_transfer.data.sample.photos import load_photo
+from geo_transfer.data.sample.sample_datamodule import SampleDataModule
 
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 PHOTOS = ("astronaut", "coffee", "rocket", "camera")

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from geo_transfer.data.fmatrix_dataset import PairRecord, crop_fundamental, pair_maps
-from geo_transfer.data.planar_scenes import PlanarSceneConfig, sample_scene, scene_rng
+from geo_transfer.data.pairs.fmatrix_dataset import PairRecord, crop_fundamental, pair_maps
+from geo_transfer.data.planar.planar_scenes import PlanarSceneConfig, sample_scene, scene_rng
 from geo_transfer.geometry.camera import skew
 from geo_transfer.geometry.epipolar import epipolar_residual
 from geo_transfer.geometry.fundamental import (
@@ -116,8 +116,8 @@ def planar_gt(stage: str, n: int) -> torch.Tensor:
 
 def kitti_gt(root, pairing: str) -> torch.Tensor:
     """``(n, 3, 3)`` GT F of every KITTI-slice pair (sequence 01, frames 0-20) under the centre crop."""
-    from geo_transfer.data.images import read_image_size
-    from geo_transfer.data.kitti_datamodule import KittiDataModule
+    from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
+    from geo_transfer.data.pairs.images import read_image_size
 
     dm = KittiDataModule(root=str(root), train_sequences=["01"], val_sequences=["01"], test_sequences=["01"],
                          frame_range=[0, 21], pairing=pairing, frame_gap=[1, 2, 4] if pairing == "sequential" else 1)

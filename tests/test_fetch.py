@@ -17,8 +17,11 @@ import cv2
 import numpy as np
 import pytest
 
-from geo_transfer.data import commands, flyingthings_official, imagenette_official, kitti_official
-from geo_transfer.data.fetch import BASE_URL_ENV, MARKER
+from geo_transfer.data.commands import main as commands
+from geo_transfer.data.commands.fetch import BASE_URL_ENV, MARKER
+from geo_transfer.data.flyingthings import flyingthings_official
+from geo_transfer.data.imagenette import imagenette_official
+from geo_transfer.data.kitti import kitti_official
 
 
 def _corrupted(data: bytes, i: int) -> bytes:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from geo_transfer.data.fmatrix_dataset import FundamentalPairDataset
+from geo_transfer.data.pairs.fmatrix_dataset import FundamentalPairDataset
 from geo_transfer.geometry.fundamental import (
     normalize_fundamental,
     normalize_fundamental_array,
@@ -88,7 +88,7 @@ def test_planar_items_outside_the_crop_are_dropped(planar_dm):
 @pytest.mark.realdata
 def test_kitti_items_match_the_reference(shared_data, tmp_path):
     """The real slice: 1241x376 views resized to 256 (non-uniform), SIFT points, calibrated cameras."""
-    from geo_transfer.data.kitti_datamodule import KittiDataModule
+    from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
 
     dm = KittiDataModule(root=str(shared_data / "kitti_odometry"), train_sequences=["01"], val_sequences=["01"],
                          test_sequences=["01"], frame_range=[0, 12], n_splits=1, val_size=2, test_size=2,

@@ -18,11 +18,10 @@ from geo_transfer.geometry.epipolar import (
     symmetric_epipolar_distance,
     symmetric_epipolar_error,
 )
+from geo_transfer.geometry.essential import essential_from_pose, fundamental_from_pose
 from geo_transfer.geometry.fundamental import (
     check_nondegenerate,
     enforce_rank2,
-    essential_from_pose,
-    fundamental_from_pose,
     normalize_fundamental,
     rank2_fundamental,
     transform_fundamental,

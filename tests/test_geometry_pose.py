@@ -10,12 +10,11 @@ import torch
 from test_geometry_epipolar import make_scene, scene_F
 
 from geo_transfer.geometry.camera import skew
-from geo_transfer.geometry.fundamental import fundamental_from_pose, normalize_fundamental
+from geo_transfer.geometry.essential import essential_from_fundamental, fundamental_from_pose, recover_pose
+from geo_transfer.geometry.fundamental import normalize_fundamental
 from geo_transfer.geometry.pose import (
-    essential_from_fundamental,
     pose_auc,
     pose_errors,
-    recover_pose,
     rotation_error_deg,
     translation_error_deg,
 )

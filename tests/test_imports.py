@@ -1,5 +1,7 @@
 """The import graph of ``geo_transfer``: every module imports in a fresh interpreter, no module is in a cycle,
-and ``models/`` does not import ``data/``.
+``models/`` does not import ``data/``, and the lower layers import only what is below them: ``geometry/`` nothing
+of the project, ``matching/`` only ``geometry/``, the shared pair machinery ``data/pairs/`` no data set and no
+command, a data set's folder no other data set's, the baselines no data set.
 
 The graph is read from the source (``ast``), imports inside functions included: a lazy import keeps a cycle
 from failing at import time, but the two modules still depend on each other.
@@ -123,3 +125,55 @@ def test_every_module_imports_in_a_fresh_interpreter():
     result = subprocess.run([sys.executable, "-c", code, *names], cwd=ROOT, capture_output=True, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
+
+
+DATASET_FOLDERS = ("kitti", "flyingthings", "imagenette", "planar", "sample")
+
+
+def _edges(prefix: str, allowed) -> list[str]:
+    """The edges from modules under ``prefix`` to project modules for which ``allowed(module, target)`` is false."""
+    short = lambda name: name.removeprefix("geo_transfer.")  # noqa: E731
+    return sorted(f"{short(m)} -> {short(t)}" for m, targets in import_graph().items()
+                  if m == prefix or m.startswith(prefix + ".") for t in targets if not allowed(short(m), short(t)))
+
+
+def _under(name: str, *rooms: str) -> bool:
+    return any(name == r or name.startswith(r + ".") for r in rooms)
+
+
+def test_geometry_imports_nothing_of_the_project():
+    # Pure tensor / numpy functions: no data, no models, not even the error types.
+    assert _edges("geo_transfer.geometry", lambda m, t: _under(t, "geometry")) == []
+
+
+def test_matching_imports_only_geometry():
+    assert _edges("geo_transfer.matching", lambda m, t: _under(t, "matching", "geometry")) == []
+
+
+def test_the_pair_machinery_imports_no_data_set_and_no_command():
+    assert _edges("geo_transfer.data.pairs",
+                  lambda m, t: _under(t, "data.pairs", "matching", "geometry", "errors")) == []
+
+
+def test_a_data_set_imports_the_shared_machinery_and_its_own_folder_only():
+    # The one exception: data=sample's F module renders the scenes of data/planar/.
+    def allowed(m: str, t: str) -> bool:
+        own = ".".join(m.split(".")[:2])
+        exception = own == "data.sample" and _under(t, "data.planar")
+        return exception or _under(t, own, "data.pairs", "data.commands.check", "data.commands.fetch", "matching",
+                                   "geometry", "errors")
+    for folder in DATASET_FOLDERS:
+        assert _edges(f"geo_transfer.data.{folder}", allowed) == []
+
+
+def test_the_release_and_check_machinery_imports_no_data_set():
+    # check.py and fetch.py are filled in by the data sets' ``*_official`` modules; only the command line
+    # (commands/main.py, commands/prepare.py) sits above the data sets.
+    for module in ("check", "fetch"):
+        assert _edges(f"geo_transfer.data.commands.{module}",
+                      lambda m, t: _under(t, "data.commands", "data.pairs", "errors")) == []
+
+
+def test_baselines_import_no_data_set():
+    assert _edges("geo_transfer.baselines",
+                  lambda m, t: _under(t, "baselines", "data.pairs", "matching", "geometry", "errors")) == []

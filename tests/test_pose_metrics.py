@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from geo_transfer.baselines import score_baselines
-from geo_transfer.data.base import collate_pairs
-from geo_transfer.data.correspondences import orb_matches, sift_matches
-from geo_transfer.geometry.fundamental import fundamental_from_pose, normalize_fundamental
+from geo_transfer.data.pairs.base import collate_pairs
+from geo_transfer.geometry.essential import fundamental_from_pose
+from geo_transfer.geometry.fundamental import normalize_fundamental
 from geo_transfer.geometry.pose import pose_auc
 from geo_transfer.metrics import POSE_METRIC_KEYS, PoseAUC
 from geo_transfer.models.tasks import FundamentalTask
@@ -47,19 +47,6 @@ def test_sift_magsac_and_orb_ransac_estimate_f_on_planar_scenes(planar_dm):
     for name in ("sift_magsac", "orb_ransac"):
         assert out[name]["sed"] < 0.2 * out["constant"]["sed"], (name, out[name], out["constant"])
         assert out[name]["rot_err_deg"] < out["constant"]["rot_err_deg"], (name, out[name])
-
-
-def test_orb_matches_are_consistent_with_a_known_shift():
-    rng = np.random.default_rng(0)
-    img = (rng.random((64, 64)) * 255).astype(np.uint8)
-    img = np.kron(img, np.ones((4, 4), np.uint8))  # 256x256 blocks: corners for ORB and SIFT
-    shifted = np.roll(img, (5, 9), axis=(0, 1))
-    for match in (orb_matches, sift_matches):
-        p1, p2 = match(img, shifted)
-        inside = (p1[:, 0] < 240) & (p1[:, 1] < 240)
-        assert inside.sum() > 20
-        # Within a pixel: ORB's keypoints of coarser pyramid levels sit on that level's grid (scale 1.2^k).
-        assert np.median(np.abs(p2[inside] - p1[inside] - [9, 5]), axis=0).max() < 1.0, match.__name__
 
 
 def test_pose_metrics_skip_and_count_pairs_without_translation(planar_dm):
@@ -106,7 +93,7 @@ KITTI_SLICE = dict(train_sequences=["01"], val_sequences=["01"], test_sequences=
 
 @pytest.fixture(scope="module")
 def kitti_sequential(shared_data, tmp_path_factory):
-    from geo_transfer.data.kitti_datamodule import KittiDataModule
+    from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
 
     dm = KittiDataModule(root=str(shared_data / "kitti_odometry"), cache_dir=str(tmp_path_factory.mktemp("kitti")),
                          **KITTI_SLICE)
@@ -161,7 +148,7 @@ def test_kitti_sequential_full_resolution_estimators(kitti_sequential):
 def test_sequential_pairs_over_a_list_of_frame_gaps(tmp_path):
     from test_data_kitti import kitti_dm, make_kitti
 
-    from geo_transfer.data.fmatrix_pairs import frame_gaps, sequential_frame_pairs
+    from geo_transfer.data.pairs.view_pairs import frame_gaps, sequential_frame_pairs
 
     make_kitti(tmp_path, n_frames=6)
     dm = kitti_dm(tmp_path, tmp_path / "c", pairing="sequential", frame_gap=[1, 4])

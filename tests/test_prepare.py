@@ -7,7 +7,7 @@ import logging
 
 import pytest
 
-from geo_transfer.data.prepare import distinct_setups, prepare
+from geo_transfer.data.commands.prepare import distinct_setups, prepare
 from geo_transfer.plan import compose_jobs
 from geo_transfer.training import train
 

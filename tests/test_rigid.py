@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from geo_transfer.data.images import resize, to_uint8
-from geo_transfer.data.photos import load_photo
-from geo_transfer.data.rigid_pairs import RigidPairDataset
+from geo_transfer.data.pairs.images import resize, to_uint8
+from geo_transfer.data.pairs.rigid_pairs import RigidPairDataset
+from geo_transfer.data.sample.photos import load_photo
 from geo_transfer.geometry.rigid import (
     angle_error_deg,
     denormalize_rigid,

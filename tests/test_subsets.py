@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from geo_transfer.data.subsets import contiguous_parts, few_shot_subset, random_parts
+from geo_transfer.data.pairs.subsets import contiguous_parts, few_shot_subset, random_parts
 
 
 @pytest.mark.parametrize("make_parts", [lambda: random_parts(300, 3, seed=4), lambda: contiguous_parts([120, 90, 90], 3)])

@@ -18,7 +18,7 @@ from hydra.utils import get_class
 from omegaconf import OmegaConf, open_dict
 from torch.utils.data import Dataset
 
-from geo_transfer.data.base import PairDataModule, ShardSampler, TrainSampler, item_rng
+from geo_transfer.data.pairs.base import PairDataModule, ShardSampler, TrainSampler, item_rng
 from geo_transfer.models.backbones import BACKBONES
 from geo_transfer.sweeps import check_ddp_launch, check_required
 

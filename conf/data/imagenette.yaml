@@ -1,5 +1,9 @@
 # Imagenette rigid pairs (imagenette2 layout under root: train/<wnid>/*.JPEG, val/<wnid>/*.JPEG).
-_target_: geo_transfer.data.imagenette_datamodule.ImagenetteDataModule
+defaults:
+  - _input
+  - _jitter@jitter
+  - _self_
+_target_: geo_transfer.data.imagenette.imagenette_datamodule.ImagenetteDataModule
 root: ${paths.data_dir}/imagenette2
 download: false            # true: fetch imagenette2 with torchvision's downloader (needs the internet)
 val_size: 500              # images of the val folder used for validation; the rest are the test set
@@ -14,17 +18,6 @@ max_angle_deg: ${oc.select:task.max_angle_deg,30}
 max_shift_px: ${oc.select:task.max_shift_px,32}
 outside: black            # authors (TF.affine on the 224 crop: uncovered corners black) | source: the rest of the 256x256 image
 augment_on: worker       # worker: each pair rendered in a loader worker | device: batched on the training device (rigid task; see docs/protocol.md)
-jitter:                    # the paper names brightness, contrast and Gaussian blur without values; these are
-  brightness: 0.3           # the authors' (Dataset.py get_transform: ColorJitter(0.3, 0.3),
-  contrast: 0.3             # GaussianBlur(kernel_size=3, sigma=(0.1, 0.35)) on every image)
-  blur_prob: 1.0
-  blur_sigma: [0.1, 0.35]
-  blur_kernel: 3            # null: a kernel sized from sigma
 batch_size: 32
 num_workers: 4
 pin_memory: true
-image_size: 256            # resize to 256x256, then crop 224x224 (paper)
-crop_size: 224
-mean: ${backbone_spec:${backbone.name},mean}   # the backbone's input normalization, from the registry
-std: ${backbone_spec:${backbone.name},std}     # (BACKBONES in geo_transfer/models/backbones.py)
-cache_dir: ${paths.cache_dir}

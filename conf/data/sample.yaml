@@ -1,8 +1,12 @@
-# The embedded default: photos that ship with scikit-image, no download (see geo_transfer/data/sample_datamodule.py).
+# The embedded default: photos that ship with scikit-image, no download (see geo_transfer/data/sample/sample_datamodule.py).
 # task=rigid: overlapping 256x256 tiles of each photo; task=fmatrix: planar two-view scenes textured with them.
 # The data module follows task.name: SampleData.rigid = SampleDataModule, SampleData.fmatrix = PlanarDataModule
 # (oc.select: read alone, without a task, this file names the rigid one).
-_target_: geo_transfer.data.sample_datamodule.SampleData.${oc.select:task.name,rigid}
+defaults:
+  - _input
+  - _jitter@jitter
+  - _self_
+_target_: geo_transfer.data.sample.sample_datamodule.SampleData.${oc.select:task.name,rigid}
 train_photos: [astronaut, camera, rocket, moon, brick, grass, gravel, hubble_deep_field, immunohistochemistry, retina, cell, motorcycle_left, page, text]
 val_photos: [clock, coins]
 test_photos: [coffee, chelsea]   # test pairs come from photos never used for training
@@ -19,18 +23,7 @@ max_angle_deg: ${oc.select:task.max_angle_deg,30}
 max_shift_px: ${oc.select:task.max_shift_px,32}
 outside: black            # authors (TF.affine on the 224 crop: uncovered corners black) | source: the rest of the 256x256 image
 augment_on: worker       # worker: each pair rendered in a loader worker | device: batched on the training device (both tasks; see docs/protocol.md)
-jitter:                    # the paper names brightness, contrast and Gaussian blur without values; these are
-  brightness: 0.3           # the authors' (Dataset.py get_transform: ColorJitter(0.3, 0.3),
-  contrast: 0.3             # GaussianBlur(kernel_size=3, sigma=(0.1, 0.35)) on every image)
-  blur_prob: 1.0
-  blur_sigma: [0.1, 0.35]
-  blur_kernel: 3            # null: a kernel sized from sigma
-scene: {}               # task=fmatrix: overrides of the planar-scene defaults (geo_transfer/data/planar_scenes.py PlanarSceneConfig), e.g. +data.scene.train_scenes=100
+scene: {}               # task=fmatrix: overrides of the planar-scene defaults (geo_transfer/data/planar/planar_scenes.py PlanarSceneConfig), e.g. +data.scene.train_scenes=100
 batch_size: 32
 num_workers: 2
 pin_memory: null        # null: pinned when a GPU is present
-image_size: 256
-crop_size: 224
-mean: ${backbone_spec:${backbone.name},mean}   # the backbone's input normalization, from the registry
-std: ${backbone_spec:${backbone.name},std}     # (BACKBONES in geo_transfer/models/backbones.py)
-cache_dir: ${paths.cache_dir}

@@ -17,11 +17,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from geo_transfer.data.correspondences import orb_matches, read_gray, sift_matches
-from geo_transfer.data.images import to_uint8
+from geo_transfer.data.pairs.images import read_gray, to_uint8
 from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.fundamental import normalize_fundamental, transform_fundamental
 from geo_transfer.geometry.image_transforms import crop_matrix, resize_matrix
+from geo_transfer.matching.features import orb_matches, sift_matches
 
 #: Feature matchers by detector name: ``(img1, img2, ratio) -> (pts1, pts2)`` in pixels of the images.
 MATCHERS = {"sift": sift_matches, "orb": orb_matches}

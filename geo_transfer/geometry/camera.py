@@ -10,11 +10,12 @@ Conventions:
     - Lengths (t, camera centres, baselines) are in the world units of the input (metres for KITTI, Blender
       units for SceneFlow).
 
-All functions broadcast over leading dims ``(...)`` and work in float32 and float64.
+All torch functions broadcast over leading dims ``(...)`` and work in float32 and float64.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -157,6 +158,23 @@ def relative_pose(T1_c2w: torch.Tensor, T2_c2w: torch.Tensor) -> tuple[torch.Ten
 
 # Blender cameras look down their −z axis with y up; OpenCV cameras look down +z with y down. Both have x right,
 # so the OpenCV axes are Blender's (x, −y, −z).
+def stereo_relative_pose(
+    cam1: tuple[np.ndarray, np.ndarray, np.ndarray], cam2: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` with X2 = R X1 + t from two world-to-camera cameras ``(K, R_i, t_i)`` of one frame.
+
+    Args:
+        cam1, cam2: ``(K, R, t)`` of each camera, ``(3, 3)``, ``(3, 3)``, ``(3,)`` float64 numpy arrays
+            (:func:`decompose_projection` of a rig's projection matrices); the intrinsics are not used.
+
+    Returns:
+        ``(3, 3)`` R = R2 R1ᵀ and ``(3,)`` t = t2 − R t1, in the world units of the inputs.
+    """
+    (_, R1, t1), (_, R2, t2) = cam1, cam2
+    R = R2 @ R1.T
+    return R, t2 - R @ t1
+
+
 _BLENDER_TO_OPENCV = (1.0, -1.0, -1.0, 1.0)
 
 

@@ -1,11 +1,13 @@
-"""Fundamental and essential matrices: from poses, under image resizes/crops, normalization and rank 2.
+"""Fundamental matrices: under image resizes/crops, normalization, rank 2 and parametrizations.
+
+F from a pose, and E from F, are in :mod:`~geo_transfer.geometry.essential`.
 
 Conventions:
     - ``x2ᵀ F x1 = 0`` for homogeneous pixels x1 of image 1 and x2 of image 2 (pixels: x right, y down, (0, 0)
       the centre of the top-left pixel).
     - ``x̂2ᵀ E x̂1 = 0`` for normalized camera coordinates x̂ = K⁻¹ x.
     - The relative pose (R, t) maps camera-1 coordinates to camera-2, X2 = R X1 + t (OpenCV camera frames).
-    - F and E are defined up to scale; :func:`normalize_fundamental` fixes both scale and sign.
+    - F is defined up to scale; :func:`normalize_fundamental` fixes both scale and sign.
 
 All functions broadcast over leading dims ``(...)`` and work in float32 and float64.
 """
@@ -15,46 +17,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from geo_transfer.geometry.camera import skew
+from geo_transfer.geometry.image_transforms import inverse_axis_map
 
 
-def _check_matrix(M: torch.Tensor, name: str) -> None:
+def check_3x3(M: torch.Tensor, name: str) -> None:
+    """Raise a ``ValueError`` naming ``name`` unless ``M`` is a ``(..., 3, 3)`` tensor."""
     if M.shape[-2:] != (3, 3):
         raise ValueError(f"{name} must be a (..., 3, 3) tensor, got shape {tuple(M.shape)}")
-
-
-def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """The essential matrix E = [t]× R of the relative pose X2 = R X1 + t.
-
-    Args:
-        R: ``(..., 3, 3)`` rotation from camera 1 to camera 2.
-        t: ``(..., 3)`` translation, world units; only its direction matters for the epipolar constraint.
-
-    Returns:
-        ``(..., 3, 3)`` E, with ‖E‖_F = √2 ‖t‖ (not normalized).
-    """
-    _check_matrix(R, "R")
-    return skew(t) @ R
-
-
-def fundamental_from_pose(
-    K1: torch.Tensor, K2: torch.Tensor, R: torch.Tensor, t: torch.Tensor
-) -> torch.Tensor:
-    """The fundamental matrix F = K2⁻ᵀ [t]× R K1⁻¹ of two calibrated views.
-
-    A zero translation gives F = 0 (no epipolar geometry); see :func:`check_nondegenerate`.
-
-    Args:
-        K1, K2: ``(..., 3, 3)`` intrinsics of image 1 and image 2, pixels.
-        R: ``(..., 3, 3)`` rotation from camera 1 to camera 2.
-        t: ``(..., 3)`` translation from camera 1 to camera 2, X2 = R X1 + t.
-
-    Returns:
-        ``(..., 3, 3)`` F in pixels of the two images, not normalized.
-    """
-    _check_matrix(K1, "K1")
-    _check_matrix(K2, "K2")
-    return torch.linalg.inv(K2).mT @ essential_from_pose(R, t) @ torch.linalg.inv(K1)
 
 
 def transform_fundamental(F: torch.Tensor, A1: torch.Tensor, A2: torch.Tensor) -> torch.Tensor:
@@ -70,8 +39,19 @@ def transform_fundamental(F: torch.Tensor, A1: torch.Tensor, A2: torch.Tensor) -
         ``(..., 3, 3)`` A2⁻ᵀ F A1⁻¹, not normalized.
     """
     for M, name in ((F, "F"), (A1, "A1"), (A2, "A2")):
-        _check_matrix(M, name)
+        check_3x3(M, name)
     return torch.linalg.inv(A2).mT @ F @ torch.linalg.inv(A1)
+
+
+def transform_fundamental_axis_aligned(F: np.ndarray, A1: np.ndarray, A2: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` float64 A2⁻ᵀ F A1⁻¹ for axis-aligned maps (:func:`~geo_transfer.geometry.image_transforms.resize_crop_map`):
+    :func:`transform_fundamental` in closed form, without a matrix inverse; not normalized.
+
+    Args:
+        F: ``(3, 3)`` F of the source images, x2ᵀ F x1 = 0.
+        A1, A2: ``(3, 3)`` float64 maps x' = sx·x + tx, y' = sy·y + ty of image 1 and image 2.
+    """
+    return inverse_axis_map(A2).T @ np.asarray(F, dtype=np.float64) @ inverse_axis_map(A1)
 
 
 # Reference for the sign of F: [w]× with w = (1, 1, 0), so <F, W> = F13 − F23 − F31 + F32. See normalize_fundamental.
@@ -92,7 +72,7 @@ def check_nondegenerate(F: torch.Tensor, eps: float = 1e-12) -> None:
     Raises:
         ValueError: naming the smallest norm and where it is, if any ‖F‖_F <= eps (or is not finite).
     """
-    _check_matrix(F, "F")
+    check_3x3(F, "F")
     norm = torch.linalg.matrix_norm(F)
     bad = ~(norm > eps)
     if bool(bad.any()):
@@ -145,7 +125,7 @@ def normalize_fundamental(F: torch.Tensor, eps: float = 1e-12, strict: bool = Fa
     Returns:
         ``(..., 3, 3)`` with ‖F‖_F = 1 and ⟨F, W⟩ >= 0.
     """
-    _check_matrix(F, "F")
+    check_3x3(F, "F")
     if strict:
         check_nondegenerate(F, eps)
     F = F / torch.linalg.matrix_norm(F).clamp_min(eps)[..., None, None]
@@ -209,7 +189,7 @@ def enforce_rank2(F: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)`` U diag(s1, s2, 0) Vᵀ.
     """
-    _check_matrix(F, "F")
+    check_3x3(F, "F")
     U, S, Vh = torch.linalg.svd(F)
     S = torch.cat([S[..., :2], torch.zeros_like(S[..., 2:])], dim=-1)
     return U @ (S[..., :, None] * Vh)
@@ -234,7 +214,7 @@ def hartley_matrix(size: int, dtype: torch.dtype = torch.float32, device=None) -
 def to_normalized_frame(F: torch.Tensor, size: int) -> torch.Tensor:
     """``(..., 3, 3)`` F of pixels of two ``size`` x ``size`` images -> T⁻ᵀ F T⁻¹ in :func:`hartley_matrix` coordinates
     (not normalized in scale)."""
-    _check_matrix(F, "F")
+    check_3x3(F, "F")
     T_inv = torch.linalg.inv(hartley_matrix(size, torch.float64)).to(F)
     return T_inv.mT @ F @ T_inv
 
@@ -242,7 +222,7 @@ def to_normalized_frame(F: torch.Tensor, size: int) -> torch.Tensor:
 def to_pixel_frame(F_n: torch.Tensor, size: int) -> torch.Tensor:
     """``(..., 3, 3)`` F of :func:`hartley_matrix` coordinates -> Tᵀ F_n T in pixels of the ``size`` x ``size``
     images (not normalized in scale)."""
-    _check_matrix(F_n, "F_n")
+    check_3x3(F_n, "F_n")
     T = hartley_matrix(size, F_n.dtype, F_n.device)
     return T.mT @ F_n @ T
 
@@ -301,7 +281,7 @@ def orthonormal_parameters(F: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 13)``; ``orthonormal_fundamental(orthonormal_parameters(F)) = enforce_rank2(F) / ‖enforce_rank2(F)‖``.
     """
-    _check_matrix(F, "F")
+    check_3x3(F, "F")
     U, S, Vh = torch.linalg.svd(F)
     phi = torch.atan2(S[..., 1], S[..., 0])
     return torch.cat([U[..., :, 0], U[..., :, 1], Vh[..., 0, :], Vh[..., 1, :], phi[..., None]], dim=-1)
@@ -317,6 +297,6 @@ def epipoles(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         e1, e2: ``(..., 3)`` unit vectors, sign arbitrary; the pixel position is (e[0] / e[2], e[1] / e[2]),
         at infinity in direction (e[0], e[1]) where e[2] = 0.
     """
-    _check_matrix(F, "F")
+    check_3x3(F, "F")
     U, _, Vh = torch.linalg.svd(F)
     return Vh[..., 2, :], U[..., :, 2]

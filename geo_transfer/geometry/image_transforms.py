@@ -10,13 +10,17 @@ Conventions:
       later map on the left: resize then crop is ``crop_matrix(...) @ resize_matrix(...)``.
     - Intrinsics follow the same map: an image mapped by ``A`` has intrinsics ``A @ K``.
 
-Every function accepts Python numbers or tensors; tensor inputs broadcast over leading dims ``(...)``.
+Every torch function accepts Python numbers or tensors; tensor inputs broadcast over leading dims ``(...)``. The
+``numpy`` closed forms at the end (:func:`resize_crop_map` and its kin) serve the per-item work of a data loader,
+where a ``(3, 3)`` float64 map of an axis-aligned resize-then-crop is applied without a matrix inverse.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
+import numpy as np
 import torch
 
 Scalar = float | int | torch.Tensor
@@ -109,3 +113,44 @@ def transform_points(A: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     mapped = pts @ A[..., :2, :2].mT + A[..., None, :2, 2]
     w = pts @ A[..., 2:, :2].mT + A[..., None, 2:, 2]
     return mapped / w
+
+
+@lru_cache(maxsize=256)
+def _resize_map(wh: tuple[int, int], size: int) -> np.ndarray:
+    """``(3, 3)`` float64 :func:`resize_matrix` of ``wh`` to ``size`` x ``size`` (a dataset has few source sizes)."""
+    A = resize_matrix(wh, (size, size), dtype=torch.float64).numpy()
+    A.flags.writeable = False  # shared by every call with these sizes
+    return A
+
+
+def resize_crop_map(wh: tuple[int, int], size: int, x0: int, y0: int) -> np.ndarray:
+    """``(3, 3)`` float64 map from a ``wh`` = ``(W, H)`` image to the crop at ``(x0, y0)`` of its ``size`` resize.
+
+    ``crop_matrix(x0, y0) @ resize_matrix(wh, (size, size))``: the resize's scale and its shift minus ``(x0, y0)``,
+    the same numbers as that product.
+    """
+    A = _resize_map(tuple(wh), size).copy()
+    A[0, 2] -= x0
+    A[1, 2] -= y0
+    return A
+
+
+def inverse_axis_map(A: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` inverse of an axis-aligned pixel map x' = sx·x + tx, y' = sy·y + ty (a resize then a crop)."""
+    sx, sy = A[0, 0], A[1, 1]
+    return np.array([[1.0 / sx, 0.0, -A[0, 2] / sx], [0.0, 1.0 / sy, -A[1, 2] / sy], [0.0, 0.0, 1.0]])
+
+
+def map_points(A: np.ndarray, pts: np.ndarray | Sequence) -> np.ndarray:
+    """``(N, 2)`` float64 pixels mapped by an axis-aligned map (:func:`resize_crop_map`): x' = sx·x + tx,
+    y' = sy·y + ty, the same operations (and so the same float64 numbers) as :func:`transform_points` for such
+    a map."""
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    return pts * A[(0, 1), (0, 1)] + A[:2, 2]
+
+
+def points_in_crop(pts1: np.ndarray, pts2: np.ndarray, crop_size: int) -> np.ndarray:
+    """``(N,)`` bool: both points inside a ``crop_size`` image (pixel centres span [-0.5, crop_size - 0.5])."""
+    lo, hi = -0.5, crop_size - 0.5
+    inside = lambda p: ((p >= lo) & (p <= hi)).all(axis=-1)  # noqa: E731
+    return inside(pts1) & inside(pts2)

@@ -1,8 +1,7 @@
-"""Relative pose from a fundamental matrix, and the pose errors two-view evaluations report.
+"""The pose errors two-view evaluations report, of the relative pose an F estimate gives.
 
-An F estimate with known intrinsics gives an essential matrix E = K2ᵀ F K1, which decomposes into four
-(R, t) candidates; the one that puts the pair's correspondences in front of both cameras (cheirality) is the
-recovered pose (``cv2.recoverPose``). The errors are those of SuperGlue, LoFTR and LightGlue evaluations:
+The pose of an F is recovered by :func:`~geo_transfer.geometry.essential.recover_pose` (E = K2ᵀ F K1 and the
+cheirality check). The errors are those of SuperGlue, LoFTR and LightGlue evaluations:
 
 - rotation error: the angle of R_estᵀ R_gt, degrees;
 - translation error: the angle between the directions of t_est and t_gt, degrees, sign-agnostic (min(θ, 180° − θ)),
@@ -17,30 +16,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
 
-from geo_transfer.geometry.image_transforms import transform_points
+from geo_transfer.geometry.essential import recover_pose
 
 #: Thresholds (degrees) of the pose AUCs every F run reports (SuperGlue's).
 AUC_THRESHOLDS_DEG = (5, 10, 20)
-#: Fewest correspondences the cheirality check is run on (E has five degrees of freedom).
-MIN_POSE_POINTS = 5
-
-
-def essential_from_fundamental(F: Tensor, K1: Tensor, K2: Tensor) -> Tensor:
-    """E = K2ᵀ F K1: the essential matrix of normalized camera coordinates x̂ = K⁻¹ x.
-
-    Args:
-        F: ``(..., 3, 3)`` in pixels of the two images, any scale.
-        K1, K2: ``(..., 3, 3)`` intrinsics of those images, pixels (for a crop of a resize: A_i K_i).
-
-    Returns:
-        ``(..., 3, 3)`` E, the scale of F.
-    """
-    return K2.mT @ F @ K1
 
 
 def rotation_error_deg(R_est: Tensor, R_gt: Tensor) -> Tensor:
@@ -78,37 +61,6 @@ def translation_error_deg(t_est: Tensor, t_gt: Tensor) -> Tensor:
     return angle.masked_fill(zero, float("nan"))
 
 
-def recover_pose(
-    F: np.ndarray | Tensor, K1: np.ndarray | Tensor, K2: np.ndarray | Tensor, pts1: np.ndarray | Tensor,
-    pts2: np.ndarray | Tensor,
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """The relative pose of one pair from its F, intrinsics and correspondences.
-
-    The points are mapped to normalized camera coordinates with their own K, so K1 and K2 may differ (the two
-    crops of a non-uniform resize, or two cameras); ``cv2.recoverPose`` then picks, of the four decompositions
-    of E, the one with the most triangulated points in front of both cameras.
-
-    Args:
-        F: ``(3, 3)`` in pixels, x2ᵀ F x1 = 0, any scale.
-        K1, K2: ``(3, 3)`` intrinsics, pixels.
-        pts1, pts2: ``(N, 2)`` correspondences in pixels of image 1 and image 2, N >= :data:`MIN_POSE_POINTS`.
-
-    Returns:
-        ``(R, t)``: ``(3, 3)`` rotation and ``(3,)`` unit translation direction, X2 = R X1 + t (up to the scale
-        of t); ``None`` when F is not finite or zero, or there are too few points.
-    """
-    F, K1, K2, pts1, pts2 = (torch.as_tensor(np.asarray(a) if not isinstance(a, Tensor) else a).double().cpu()
-                              for a in (F, K1, K2, pts1, pts2))
-    if len(pts1) < MIN_POSE_POINTS or not bool(torch.isfinite(F).all()) or float(F.abs().max()) == 0:
-        return None
-    E = essential_from_fundamental(F, K1, K2)
-    E = E / torch.linalg.matrix_norm(E)
-    x1 = transform_points(torch.linalg.inv(K1), pts1).numpy()
-    x2 = transform_points(torch.linalg.inv(K2), pts2).numpy()
-    _, R, t, _ = cv2.recoverPose(E.numpy(), x1, x2, np.eye(3))
-    return R, t.reshape(3)
-
-
 def pose_errors(
     F: Tensor, K1: Tensor, K2: Tensor, R_gt: Tensor, t_gt: Tensor, pts1: Tensor, pts2: Tensor,
     mask: Tensor | None = None,
@@ -124,7 +76,7 @@ def pose_errors(
 
     Returns:
         rot_err, t_err: ``(B,)`` float64 degrees; ``inf`` for a pair whose pose could not be recovered (failed
-        estimate, fewer than :data:`MIN_POSE_POINTS` points), NaN for t_err where t_gt is zero.
+        estimate, fewer than :data:`~geo_transfer.geometry.essential.MIN_POSE_POINTS` points), NaN for t_err where t_gt is zero.
     """
     B = len(F)
     if mask is None:

@@ -1,0 +1,232 @@
+"""Batched augmentation of training pairs on the training device (``data.augment_on=device``).
+
+With ``augment_on=worker`` (the per-item path) a loader worker crops, warps, jitters and normalizes
+every pair. With ``augment_on=device`` the worker only reads the decoded ``uint8`` source images from
+the memory-mapped cache and draws the item's random parameters from the item's generator, in the
+same order as the per-item path (so training stays a pure function of (seed, epoch, item), and
+resume stays bit-identical); the item's renderer (:class:`RigidDeviceAugment` or
+:class:`FundamentalDeviceAugment`) then renders the whole batch in a few tensor operations on the
+device where the batch lands (the data module's ``on_after_batch_transfer``,
+:meth:`geo_transfer.data.pairs.base.PairDataModule.on_after_batch_transfer`): crop by indexing, the rigid
+warp by ``affine_grid``/``grid_sample`` (bilinear, zeros outside, as ``cv2.warpAffine``), contrast
+and brightness as per-image factors, and the Gaussian blur as one grouped separable convolution with
+per-image kernels (reflect-101 border, as ``cv2.GaussianBlur``). Both renderers share the crop,
+jitter and normalization of :class:`DeviceAugment`; only the rigid one warps.
+
+Results match the per-item path up to interpolation rounding (OpenCV's fixed-point bilinear weights
+and its intermediate ``uint8`` rounding): the test compares the two at the same parameters. Crops
+without jitter are exact. Every target is computed in the worker and is identical on both paths:
+the rigid (angle, shift), and for the F task the crop's F, points and cameras.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from geo_transfer.errors import ConfigError
+from geo_transfer.geometry.rigid import image_center, rigid_matrix
+
+AUGMENT_ON = ("worker", "device")
+DEVICE_AUGMENT_KEY = "device_augment"  # the batch entry carrying the renderer of a device-rendered batch
+BATCH_KEY = DEVICE_AUGMENT_KEY
+
+
+def check_augment_on(value: str) -> str:
+    if value not in AUGMENT_ON:
+        raise ConfigError(f"data.augment_on={value!r} is unknown; choose one of {', '.join(AUGMENT_ON)}")
+    return value
+
+
+def gaussian_kernels(sigma: Tensor, size: int | None) -> Tensor:
+    """``(N,)`` sigmas (pixels; 0 = no blur) -> ``(N, K)`` normalized 1-D Gaussian kernels.
+
+    ``size`` is the odd kernel side; ``None`` sizes each kernel from its sigma as OpenCV does for
+    float images (``round(8 sigma + 1) | 1``) and zero-pads all to the largest, which leaves each
+    kernel's result unchanged. A sigma of 0 gives the identity kernel.
+    """
+    s = sigma.to(torch.float64)
+    if size is None:
+        sizes = (torch.round(s * 8 + 1).to(torch.int64) | 1).clamp(min=1)
+        k = int(sizes.max().item()) if len(s) else 1
+    else:
+        sizes = torch.full_like(s, size, dtype=torch.int64)
+        k = size
+    x = torch.arange(k, dtype=torch.float64, device=s.device) - k // 2
+    w = torch.exp(-(x[None] ** 2) / (2 * s.clamp(min=1e-12)[:, None] ** 2))
+    w = torch.where(x[None].abs() <= (sizes[:, None] // 2), w, torch.zeros_like(w))
+    w = w / w.sum(1, keepdim=True)
+    identity = (x == 0).to(torch.float64).expand_as(w)
+    return torch.where((s > 0)[:, None], w, identity)
+
+
+def blur(x: Tensor, sigma: Tensor, size: int | None) -> Tensor:
+    """Per-image separable Gaussian blur: ``(N, C, H, W)`` float, ``(N,)`` sigmas -> ``(N, C, H, W)``."""
+    n, c, h, w = x.shape
+    kern = gaussian_kernels(sigma, size).to(x.dtype)  # (N, K)
+    k = kern.shape[1]
+    if k == 1:
+        return x
+    weight = kern.repeat_interleave(c, 0)  # one kernel per (image, channel) group
+    y = F.pad(x.reshape(1, n * c, h, w), (k // 2, k // 2, k // 2, k // 2), mode="reflect")
+    y = F.conv2d(y, weight.view(n * c, 1, 1, k), groups=n * c)
+    y = F.conv2d(y, weight.view(n * c, 1, k, 1), groups=n * c)
+    return y.view(n, c, h, w)
+
+
+def jitter(x: Tensor, params: Tensor, blur_kernel: int | None) -> Tensor:
+    """Contrast, brightness and blur of ``(N, 3, H, W)`` float images in [0, 255].
+
+    ``params`` ``(N, 3)``: (contrast factor, brightness factor, blur sigma; 0 = none), as drawn by
+    :meth:`geo_transfer.data.pairs.images.Jitter.draw`. Returns the images clipped to [0, 255] and truncated
+    to integer levels, as the per-item path's ``uint8`` conversion does.
+    """
+    c, b, sigma = params[:, 0].view(-1, 1, 1, 1), params[:, 1].view(-1, 1, 1, 1), params[:, 2]
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = ((x - mean) * c.to(x.dtype) + mean) * b.to(x.dtype)
+    if bool((sigma > 0).any()):
+        x = blur(x, sigma, blur_kernel)
+    return x.clamp(0, 255).floor()
+
+
+def warp(img: Tensor, matrices: Tensor, out: int) -> Tensor:
+    """``cv2.warpAffine`` of a batch: ``(N, C, H, W)`` float, ``(N, 3, 3)`` pixel maps source -> output.
+
+    Bilinear, zeros outside the source; pixel centres at integer coordinates (OpenCV's convention).
+    Returns ``(N, C, out, out)``.
+    """
+    n, _, h, w = img.shape
+    inv = torch.linalg.inv(matrices.to(torch.float64))
+    ys, xs = torch.meshgrid(torch.arange(out, device=img.device, dtype=torch.float64),
+                            torch.arange(out, device=img.device, dtype=torch.float64), indexing="ij")
+    pts = torch.stack([xs, ys, torch.ones_like(xs)], -1).view(1, -1, 3)  # (1, out*out, 3)
+    src = pts @ inv.transpose(1, 2)  # (N, out*out, 3) source pixel coordinates
+    gx = (2 * src[..., 0] + 1) / w - 1  # align_corners=False: pixel i covers [i - 0.5, i + 0.5]
+    gy = (2 * src[..., 1] + 1) / h - 1
+    grid = torch.stack([gx, gy], -1).view(n, out, out, 2).to(img.dtype)
+    return F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def crop(src: Tensor, crop_xy: Tensor, size: int) -> Tensor:
+    """Crop by indexing: ``(B, S, S, 3)`` uint8 sources, ``(B, 2)`` int top-left ``(x0, y0)`` (pixels)
+    -> ``(B, 3, size, size)`` float32 levels in [0, 255], exactly the source pixels."""
+    dev, b = src.device, src.shape[0]
+    rows = crop_xy[:, 1, None].long() + torch.arange(size, device=dev)  # (B, size)
+    cols = crop_xy[:, 0, None].long() + torch.arange(size, device=dev)
+    bi = torch.arange(b, device=dev)[:, None, None]
+    return src[bi, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2).float()
+
+
+def jitter_params(jitter, rng: np.random.Generator) -> Tensor:
+    """``(2, 3)`` float32 (contrast, brightness, blur sigma) of the two images of a pair, drawn from ``rng`` in
+    the order the per-item path draws them (image 1, then image 2); no draw and the identity when ``jitter``
+    (a :class:`geo_transfer.data.pairs.images.Jitter`) is ``None``."""
+    params = [jitter.draw(rng) for _ in range(2)] if jitter is not None else [(1.0, 1.0, 0.0)] * 2
+    return torch.tensor(np.array(params, dtype=np.float64), dtype=torch.float32)
+
+
+class DeviceAugment:
+    """What every batched renderer shares: jitter of both images and the backbone normalization.
+
+    Args:
+        crop_size: network input side (224).
+        mean, std: backbone normalization.
+        blur_kernel: odd blur kernel side, or ``None`` (sized from sigma); see :class:`Jitter`.
+        jitter: whether the items carry jitter parameters to apply.
+
+    Subclasses implement :meth:`geometry`. Input batch (collated worker items): the subclass's sources,
+    ``crop_xy`` ``(B, 2)`` int (top-left of the crop, pixels) and ``jitter`` ``(B, 2, 3)`` (per image of the
+    pair: contrast, brightness, sigma). Output: the same batch with ``img1``, ``img2`` ``(B, 3, crop, crop)``
+    float32 normalized, and without the sources, ``crop_xy`` and ``jitter``.
+    """
+
+    # A plain class, not a dataclass: Lightning's batch transfer would try to rebuild a dataclass field by field.
+    def __init__(self, crop_size: int, mean: Sequence[float], std: Sequence[float],
+                 blur_kernel: int | None, jitter: bool) -> None:
+        self.crop_size, self.mean, self.std = crop_size, tuple(mean), tuple(std)
+        self.blur_kernel, self.jitter = blur_kernel, jitter
+
+    def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:
+        """Pop the sources and ``crop_xy`` from ``batch``; unjittered ``(img1, img2)``, each ``(B, 3, crop, crop)``
+        float32 levels in [0, 255]."""
+        raise NotImplementedError
+
+    def render(self, batch: dict) -> tuple[Tensor, Tensor]:
+        """Unnormalized ``(img1, img2)``, each ``(B, 3, crop, crop)`` float32 in [0, 255]; pops the inputs."""
+        img1, img2 = self.geometry(batch)
+        jitter_params = batch.pop("jitter", None)
+        if self.jitter and jitter_params is not None:
+            b = img1.shape[0]
+            pair = jitter(torch.cat([img1, img2]), torch.cat([jitter_params[:, 0], jitter_params[:, 1]]),
+                          self.blur_kernel)
+            img1, img2 = pair[:b], pair[b:]
+        return img1, img2
+
+    def __call__(self, batch: dict) -> dict:
+        img1, img2 = self.render(batch)
+        m = torch.tensor(self.mean, dtype=torch.float32, device=img1.device).view(1, 3, 1, 1) * 255
+        s = torch.tensor(self.std, dtype=torch.float32, device=img1.device).view(1, 3, 1, 1) * 255
+        batch["img1"], batch["img2"] = (img1 - m) / s, (img2 - m) / s
+        return batch
+
+
+class RigidDeviceAugment(DeviceAugment):
+    """Render a batch of rigid training pairs from sources and per-item parameters, on the batch's device.
+
+    Args:
+        crop_size, mean, std, blur_kernel, jitter: see :class:`DeviceAugment`.
+        outside: ``source`` or ``black``, as :class:`geo_transfer.data.pairs.rigid_pairs.RigidPairDataset`.
+
+    Input batch, beyond :class:`DeviceAugment`'s: ``src`` ``(B, S, S, 3)`` uint8; ``angle_deg`` ``(B,)``;
+    ``shift_px`` ``(B, 2)`` (kept in the batch).
+    """
+
+    def __init__(self, crop_size: int, outside: str, mean: Sequence[float], std: Sequence[float],
+                 blur_kernel: int | None, jitter: bool) -> None:
+        super().__init__(crop_size, mean, std, blur_kernel, jitter)
+        self.outside = outside
+
+    def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:
+        src, crop_xy = batch.pop("src"), batch.pop("crop_xy")
+        c, dev = self.crop_size, src.device
+        b = src.shape[0]
+        img1 = crop(src, crop_xy, c)  # (B, 3, c, c)
+        M = rigid_matrix(batch["angle_deg"].double(), batch["shift_px"].double(), image_center(c))  # (B, 3, 3)
+        if self.outside == "source":
+            to_crop = torch.eye(3, dtype=torch.float64, device=dev).repeat(b, 1, 1)
+            to_crop[:, 0, 2], to_crop[:, 1, 2] = -crop_xy[:, 0].double(), -crop_xy[:, 1].double()
+            img2 = warp(src.permute(0, 3, 1, 2).float(), M @ to_crop, c)
+        else:
+            img2 = warp(img1, M, c)
+        return img1, img2.round()  # the per-item path's warp writes uint8
+
+
+class FundamentalDeviceAugment(DeviceAugment):
+    """Render a batch of F training pairs (:class:`geo_transfer.data.pairs.fmatrix_dataset.FundamentalPairDataset`):
+    the same crop window in both views, then each view's jitter; the F, points and cameras of the crop come
+    from the worker unchanged.
+
+    Input batch, beyond :class:`DeviceAugment`'s: ``src1``, ``src2`` ``(B, S, S, 3)`` uint8, the two views at
+    ``image_size`` (one ``S`` for every item of a dataset: its views are rows of one image array), or, as the
+    dataset sends them, just their crop windows (``S`` = crop, ``crop_xy`` zero: fewer bytes through the loader).
+    """
+
+    def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:
+        crop_xy, c = batch.pop("crop_xy"), self.crop_size
+        return crop(batch.pop("src1"), crop_xy, c), crop(batch.pop("src2"), crop_xy, c)
+
+
+def apply_device_augment(batch):
+    """Render the batch if its items were left to the device (a no-op for any other batch)."""
+    if isinstance(batch, dict) and BATCH_KEY in batch:
+        return batch.pop(BATCH_KEY)(batch)
+    return batch
+
+
+def source_tensor(src: np.ndarray) -> Tensor:
+    """``(S, S, 3)`` uint8 (possibly a read-only memory map) -> a ``uint8`` tensor the loader can collate."""
+    return torch.from_numpy(np.array(src, dtype=np.uint8, copy=True))
