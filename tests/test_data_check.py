@@ -123,3 +123,23 @@ def test_run_time_check_of_a_kitti_module_follows_its_frame_range(tmp_path):
     check_run_data(kitti_dm(root, tmp_path / "cache", frame_range=[0, 7]))  # frame 7 is not read: fine
     with pytest.raises(DataError, match=r"image_0/000007\.png"):
         check_run_data(kitti_dm(root, tmp_path / "cache"))
+
+
+def test_the_data_command_exits_2_on_bad_input_and_keeps_the_traceback_of_a_bug(tmp_path, capsys, monkeypatch):
+    # The shared error path of every command line: the project's errors are one ``error:`` line and status 2 ...
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    done = subprocess.run([sys.executable, "-m", "geo_transfer.data", "check", "kitti", "--root", str(tmp_path / "none")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert done.stderr.startswith("error: ") and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    # ... anything else is a bug: it propagates with its traceback (status 1 from the interpreter)
+    def bug(*args, **kwargs):
+        raise RuntimeError("a bug in a check")
+
+    monkeypatch.setattr(commands, "run_check", bug)
+    with pytest.raises(RuntimeError, match="a bug in a check"):
+        commands.main(["check", "kitti", "--root", str(tmp_path)])

@@ -16,8 +16,18 @@ from geo_transfer.geometry.camera import (
     relative_pose,
     skew,
     stereo_baseline,
+    stereo_relative_pose,
 )
-from geo_transfer.geometry.image_transforms import crop_matrix, resize_matrix, transform_points
+from geo_transfer.geometry.fundamental import transform_fundamental, transform_fundamental_axis_aligned
+from geo_transfer.geometry.image_transforms import (
+    crop_matrix,
+    inverse_axis_map,
+    map_points,
+    points_in_crop,
+    resize_crop_map,
+    resize_matrix,
+    transform_points,
+)
 
 F64 = torch.float64
 
@@ -267,3 +277,37 @@ def test_batched_maps_dtype_and_errors():
         resize_matrix((0, 10), (256, 256))
     with pytest.raises(ValueError, match=r"\(W, H\)"):
         resize_matrix((10, 10, 3), (256, 256))
+
+
+def test_stereo_relative_pose_maps_points_between_the_cameras():
+    # Two world-to-camera cameras X_i = R_i X + t_i: the relative pose must map camera-1 points to camera-2 points.
+    R1, R2 = Rotation.random(2, random_state=3).as_matrix()
+    t1, t2 = np.array([0.3, -0.1, 2.0]), np.array([-0.5, 0.2, 1.0])
+    X = np.random.default_rng(0).normal(size=(10, 3))
+    R, t = stereo_relative_pose((None, R1, t1), (None, R2, t2))
+    np.testing.assert_allclose((X @ R1.T + t1) @ R.T + t, X @ R2.T + t2, atol=1e-12)
+    # KITTI's rectified rig: same rotation, camera 1 a baseline b to the right of camera 0 -> R = I, t = (-b, 0, 0)
+    R, t = stereo_relative_pose((None, np.eye(3), np.zeros(3)), (None, np.eye(3), np.array([-0.54, 0.0, 0.0])))
+    np.testing.assert_allclose(R, np.eye(3))
+    np.testing.assert_allclose(t, [-0.54, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("wh", [(1241, 376), (960, 540), (256, 256)])
+def test_closed_form_crop_maps_equal_the_matrix_products(wh):
+    # The per-item closed forms of a data loader give the numbers of the general matrix functions.
+    x0, y0 = 16, 5
+    A = resize_crop_map(wh, 256, x0, y0)
+    np.testing.assert_array_equal(A, (crop_matrix(x0, y0, dtype=F64) @ resize_matrix(wh, (256, 256), dtype=F64)).numpy())
+    np.testing.assert_allclose(inverse_axis_map(A), np.linalg.inv(A), rtol=1e-14, atol=1e-12)
+    pts = np.random.default_rng(1).uniform(0, min(wh), size=(20, 2))
+    np.testing.assert_array_equal(map_points(A, pts), transform_points(torch.from_numpy(A), torch.from_numpy(pts)).numpy())
+    B = resize_crop_map((640, 480), 256, x0, y0)
+    F = np.random.default_rng(2).normal(size=(3, 3))
+    ref = transform_fundamental(torch.from_numpy(F), torch.from_numpy(A), torch.from_numpy(B)).numpy()
+    np.testing.assert_allclose(transform_fundamental_axis_aligned(F, A, B), ref, rtol=1e-10, atol=1e-14)
+
+
+def test_points_in_crop_keeps_pairs_inside_both_crops():
+    pts1 = np.array([[-0.5, 0.0], [223.5, 223.5], [-0.6, 10.0], [10.0, 10.0]])
+    pts2 = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [10.0, 224.0]])
+    np.testing.assert_array_equal(points_in_crop(pts1, pts2, 224), [True, True, False, False])

@@ -30,7 +30,7 @@ from geo_transfer.errors import DataError, run_command
 #: The data sets the commands know, by the name the command line takes (the ``data=`` config of each).
 RELEASES: dict[str, Release] = {r.name: r for r in (kitti_official.RELEASE, flyingthings_official.RELEASE,
                                                      imagenette_official.RELEASE)}
-PROJECT = Path(__file__).resolve().parents[2]
+PROJECT = Path(__file__).resolve().parents[3]
 
 
 def default_root(release: Release) -> Path:

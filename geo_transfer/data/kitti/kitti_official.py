@@ -63,7 +63,7 @@ ARCHIVES = (
     Archive("data_odometry_poses.zip", f"{S3}/data_odometry_poses.zip", approx="4 MB"),
 )
 
-_CONF = Path(__file__).resolve().parents[2] / "conf" / "data" / "kitti.yaml"
+_CONF = Path(__file__).resolve().parents[3] / "conf" / "data" / "kitti.yaml"
 _MEMBER = re.compile(r"^(?:dataset/)?(sequences/(\d\d)/(?:image_[01]/\d{6}\.png|calib\.txt|times\.txt)|poses/(\d\d)\.txt)$")
 
 
