@@ -11,8 +11,8 @@ import torch
 
 from geo_transfer.data.pairs.base import collate_pairs
 from geo_transfer.data.pairs.images import to_uint8
-from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 from geo_transfer.data.planar.planar_scenes import PlanarSceneConfig
+from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 from geo_transfer.geometry.epipolar import symmetric_epipolar_error
 
 POOLS = {"train_scenes": 16, "val_scenes": 6, "test_scenes": 6}

@@ -12,8 +12,8 @@ from geo_transfer.data.pairs.device_augment import apply_device_augment, gaussia
 from geo_transfer.data.pairs.fmatrix_dataset import FundamentalPairDataset
 from geo_transfer.data.pairs.images import Jitter, resize, to_uint8
 from geo_transfer.data.pairs.rigid_pairs import RigidPairDataset
-from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 from geo_transfer.data.sample.photos import load_photo
+from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 from geo_transfer.data.sample.sample_datamodule import SampleDataModule
 
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)

@@ -160,16 +160,16 @@ def test_a_data_set_imports_the_shared_machinery_and_its_own_folder_only():
     def allowed(m: str, t: str) -> bool:
         own = ".".join(m.split(".")[:2])
         exception = own == "data.sample" and _under(t, "data.planar")
-        return exception or _under(t, own, "data.pairs", "data.commands.check", "data.commands.fetch", "matching",
+        return exception or _under(t, own, "data.pairs", "data.commands.check", "data.commands.release", "matching",
                                    "geometry", "errors")
     for folder in DATASET_FOLDERS:
         assert _edges(f"geo_transfer.data.{folder}", allowed) == []
 
 
 def test_the_release_and_check_machinery_imports_no_data_set():
-    # check.py and fetch.py are filled in by the data sets' ``*_official`` modules; only the command line
+    # A data set's ``*_official`` module fills in a ``Release`` and the check's rows; only the command line
     # (commands/main.py, commands/prepare.py) sits above the data sets.
-    for module in ("check", "fetch"):
+    for module in ("check", "release", "download", "fetch"):
         assert _edges(f"geo_transfer.data.commands.{module}",
                       lambda m, t: _under(t, "data.commands", "data.pairs", "errors")) == []
 

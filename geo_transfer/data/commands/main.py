@@ -21,7 +21,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from geo_transfer.data.commands.check import HEADER_MODES, Report
-from geo_transfer.data.commands.fetch import BASE_URL_ENV, Release, fetch
+from geo_transfer.data.commands.fetch import BASE_URL_ENV, fetch
+from geo_transfer.data.commands.release import Release
 from geo_transfer.data.flyingthings import flyingthings_official
 from geo_transfer.data.imagenette import imagenette_official
 from geo_transfer.data.kitti import kitti_official

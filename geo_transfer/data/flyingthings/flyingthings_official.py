@@ -39,7 +39,7 @@ from geo_transfer.data.commands.check import (
     ranges,
     sample,
 )
-from geo_transfer.data.commands.fetch import Archive, Release
+from geo_transfer.data.commands.release import Archive, Release
 from geo_transfer.data.flyingthings.sceneflow_io import read_sceneflow_camera_data
 from geo_transfer.errors import ConfigError, DataError
 

@@ -27,7 +27,7 @@ from geo_transfer.data.commands.check import (
     listing,
     sample,
 )
-from geo_transfer.data.commands.fetch import Archive, Release
+from geo_transfer.data.commands.release import Archive, Release
 
 CLASSES = ("n01440764", "n02102040", "n02979186", "n03000684", "n03028079", "n03394916", "n03417042", "n03425413",
            "n03445777", "n03888257")

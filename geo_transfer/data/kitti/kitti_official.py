@@ -39,7 +39,7 @@ from geo_transfer.data.commands.check import (
     ranges,
     text_row,
 )
-from geo_transfer.data.commands.fetch import Archive, Release
+from geo_transfer.data.commands.release import Archive, Release
 from geo_transfer.data.kitti.kitti_io import read_kitti_calib, read_kitti_poses, read_kitti_times
 from geo_transfer.errors import ConfigError, DataError
 

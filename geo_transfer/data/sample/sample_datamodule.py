@@ -17,8 +17,8 @@ from functools import partial
 import numpy as np
 
 from geo_transfer.data.pairs.rigid_pairs import RigidDataModule
-from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 from geo_transfer.data.sample.photos import load_photo, photo_groups, photo_tiles
+from geo_transfer.data.sample.planar_datamodule import PlanarDataModule
 
 
 class SampleDataModule(RigidDataModule):
