@@ -1,7 +1,7 @@
 """Evaluate a checkpoint or a baseline: ``python evaluate.py ckpt_path=<ckpt> [data=...]``,
 ``python evaluate.py baseline=constant task=fmatrix data=kitti``.
 
-The model is rebuilt from the config stored in the checkpoint; see :func:`geo_transfer.training.evaluate`.
+The model is rebuilt from the config stored in the checkpoint; see :func:`geo_transfer.run.training.evaluate`.
 """
 
 import os
@@ -12,8 +12,8 @@ os.environ.setdefault("GEO_TRANSFER_ROOT", str(Path(__file__).resolve().parent))
 import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
-from geo_transfer.cli import run_main  # noqa: E402
-from geo_transfer.training import evaluate  # noqa: E402
+from geo_transfer.run.cli import run_main  # noqa: E402
+from geo_transfer.run.training import evaluate  # noqa: E402
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval")

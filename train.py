@@ -1,7 +1,7 @@
 """Train a model: ``python train.py backbone=dino_vitb16 task=fmatrix data.n=32``.
 
 Sweeps: ``python train.py -m experiment=kitti_grid`` (see README). The work is in
-:func:`geo_transfer.training.train`; this file only wires it to Hydra.
+:func:`geo_transfer.run.training.train`; this file only wires it to Hydra.
 """
 
 import os
@@ -12,8 +12,8 @@ os.environ.setdefault("GEO_TRANSFER_ROOT", str(Path(__file__).resolve().parent))
 import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
-from geo_transfer.cli import run_main  # noqa: E402
-from geo_transfer.training import train  # noqa: E402
+from geo_transfer.run.cli import run_main  # noqa: E402
+from geo_transfer.run.training import train  # noqa: E402
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")

@@ -1,6 +1,6 @@
 """Does the F model learn geometry? The overfit check and the CPU learning curve of ``docs/f_learning.md``.
 
-Both train the framework's own model and loss (:func:`geo_transfer.training.build_module`, ``task.loss``) on a
+Both train the framework's own model and loss (:func:`geo_transfer.run.training.build_module`, ``task.loss``) on a
 config composed as ``train.py`` composes it, and score with the task's own metrics (SED and the pose recovered
 from the predicted F, :mod:`geo_transfer.metrics`) beside the constant F, the eight-point algorithm on the GT
 points and the GT floor on the *same* pairs:
@@ -46,12 +46,12 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import DictConfig, OmegaConf, open_dict  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
-import geo_transfer.runs  # noqa: E402,F401  (registers the config resolvers)
+import geo_transfer.run.naming  # noqa: E402,F401  (registers the config resolvers)
 from geo_transfer.baselines.eight_point import eight_point_predictor  # noqa: E402
 from geo_transfer.baselines.simple import constant_predictor, gt_predictor  # noqa: E402
 from geo_transfer.data.base import collate_pairs  # noqa: E402
-from geo_transfer.plan import CONF_DIR  # noqa: E402
-from geo_transfer.training import build_module  # noqa: E402
+from geo_transfer.run.plan import CONF_DIR  # noqa: E402
+from geo_transfer.run.training import build_module  # noqa: E402
 
 #: Metrics reported per evaluation (keys of the task's metrics).
 REPORTED = ("sed", "rot_err_deg", "t_err_deg", "pose_auc@10")

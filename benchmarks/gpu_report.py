@@ -5,7 +5,7 @@
 ``DIR`` holds the files ``scripts/gpu_check.sh`` writes: ``throughput.json`` (``benchmarks/throughput.py
 --gpu-table``), ``compile.json`` (the same with ``--compile both``), ``loaders.json`` (``--loader-paths``) and
 ``gpu_check.json``, each used when present. It prints the Markdown: the parts' times, the GPU table, compile,
-loaders, the smoke runs, and the training GPU-hours of each grid (:func:`geo_transfer.plan.plan` with the table's
+loaders, the smoke runs, and the training GPU-hours of each grid (:func:`geo_transfer.run.plan.plan` with the table's
 ``pairs_per_s``, the device named). ``--update FILE`` replaces the block between ``<!-- gpu-table -->`` and
 ``<!-- /gpu-table -->`` of ``FILE`` with the GPU table and the cost plan. ``--variant`` plans every grid once
 per set of overrides (e.g. ``--variant protocol=authors --variant protocol=ours``).
@@ -212,7 +212,7 @@ def parts_md(parts: list[dict]) -> str:
 
 def cost_plan(pairs_per_s: dict[str, float], grids: Sequence[str], variants: Sequence[str]) -> list[dict]:
     """Jobs, optimizer steps and training GPU-hours of each grid (and each set of override ``variants``)."""
-    from geo_transfer.plan import plan
+    from geo_transfer.run.plan import plan
 
     out = []
     for grid in grids:
@@ -231,7 +231,7 @@ def plan_md(plans: list[dict], device: str) -> str:
              ", ".join(p["no_throughput"]) or "-"] for p in plans]
     return md_table(["grid", "overrides", "jobs", "optimizer steps", f"GPU-hours ({device})", "no throughput for"],
                     rows) + "\n\nTraining only (no validation, test or start-up), each job at its backbone's pace at " \
-                            "the table's largest batch; `python -m geo_transfer.sweeps plan experiment=<grid> " \
+                            "the table's largest batch; `python -m geo_transfer.run.sweeps plan experiment=<grid> " \
                             "--throughput throughput.json` lists every job."
 
 

@@ -25,7 +25,7 @@ the device path, the backbone's forward FLOPs per pair and the training step's (
 by ``torch.utils.flop_counter``, the chip's matmul rate measured in the same run (bf16 on CUDA, fp32 on CPU), and
 the ratio of the achieved step rate to the FLOP-bound rate. ``--compile both`` measures each row eagerly and
 then with the backbone compiled (``model.compile=true``), the first step then including the compilation. It
-writes the table as JSON (``--json``) after every row, which ``python -m geo_transfer.sweeps plan ...
+writes the table as JSON (``--json``) after every row, which ``python -m geo_transfer.run.sweeps plan ...
 --throughput`` reads:
 
     python benchmarks/throughput.py --gpu-table --device cuda --json throughput.json
@@ -499,7 +499,7 @@ def main() -> None:
         if "--backbones" not in sys.argv:
             args.backbones = None  # the seven paper backbones
         gpu_table(args, write=partial(write_json, args.json))
-        print(f"wrote {args.json} (python -m geo_transfer.sweeps plan experiment=<grid> --throughput {args.json})")
+        print(f"wrote {args.json} (python -m geo_transfer.run.sweeps plan experiment=<grid> --throughput {args.json})")
         return
     if args.loader_paths:
         records = bench_loader_paths(args.loader_batch_size, 8, torch.device(args.device),

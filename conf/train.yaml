@@ -6,6 +6,7 @@ defaults:
   - data: imagenette
   - task: rigid            # task=fmatrix switches data to kitti unless data= is given too
   - backbone: dino_vitb16
+  - scheduler: null        # cosine: the learning rate decays to 0 over the run (conf/scheduler/); null: constant (paper)
   - adaptation: null       # lora | freeze_0 ... freeze_12: finetune and backbone.freeze_blocks as one choice (conf/adaptation/, experiment=adapters_grid)
   - encoder: default
   - trainer: default
@@ -28,12 +29,13 @@ resume: true               # resume an interrupted run from <run dir>/checkpoint
 force: false               # discard the run directory's metrics.json and checkpoints and train again
 sweep_name: null           # -m sweeps: the sweep's directory name (null: from its command-line overrides)
 
-optim:
+optim:                     # the optimizer over two parameter groups, head + encoder convs and backbone (models/module.py)
+  _target_: torch.optim.Adam   # paper: Adam; any torch.optim class, e.g. optim._target_=torch.optim.AdamW
+  _partial_: true          # built by the module once the parameters exist
   lr: 1.0e-4               # paper: 1e-4 (6e-5 for some runs)
-  backbone_lr: null        # null = lr
+  backbone_lr: null        # the backbone group's lr (null = lr); read by the module, not passed to the class
   weight_decay: 0.0
-  scheduler: null          # null (constant, paper) | cosine (decay to 0 over the run)
-  fused: null              # null: fused Adam kernel on a GPU, PyTorch's default elsewhere | true | false
+  fused: null              # null: the fused kernel on a GPU, PyTorch's default elsewhere | true | false (read by the module)
 
 model:                     # how the network runs (not what it is: checkpoints do not depend on these)
   compile: false           # torch.compile the backbone; off: not yet measured on a GPU (benchmarks/throughput.py --compile), and each run pays the compile time again

@@ -1,7 +1,7 @@
 """The project's own error types: input a user can fix (a config value, a data file, a checkpoint).
 
 Each is a ``ValueError``, so callers that catch ``ValueError`` keep working. Every command line (``train.py`` and
-``evaluate.py`` through :mod:`geo_transfer.cli`, ``python -m geo_transfer.results``, ``python -m geo_transfer.sweeps
+``evaluate.py`` through :mod:`geo_transfer.run.cli`, ``python -m geo_transfer.results``, ``python -m geo_transfer.run.sweeps
 plan``) prints any of them as one ``error:`` line and exits with status 2 (:func:`report_user_error`). Everything
 else keeps its traceback: that is a bug to see.
 """

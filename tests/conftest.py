@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 from lightning.pytorch import Callback as _LightningCallback
 
-import geo_transfer.runs  # noqa: F401  (registers the config resolvers, e.g. ${backbone_spec:...}, as train.py does)
+import geo_transfer.models.backbones  # noqa: F401  (registers ${backbone_spec:...}, as train.py does)
+import geo_transfer.run.naming  # noqa: F401  (registers ${run_name:...}, ${sweep_dir_name:...}, ${if_gpu:...})
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF_DIR = ROOT / "conf"

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from geo_transfer.budget import apply_budget, budget_callbacks, epochs_for
 from geo_transfer.data.images import build_image_array, gray3
 from geo_transfer.errors import ConfigError
-from geo_transfer.stopping import NotLearning, StoppingRule, not_decreasing, ready_to_break
-from geo_transfer.sweeps import next_seed, retry_dir
+from geo_transfer.run.budget import apply_budget, budget_callbacks, epochs_for
+from geo_transfer.run.stopping import NotLearning, StoppingRule, not_decreasing, ready_to_break
+from geo_transfer.run.sweeps import next_seed, retry_dir
 
 from conftest import compose
 
@@ -114,7 +114,7 @@ def test_budget_of_a_kitti_grid_job(tmp_path):
 
 
 def test_stopping_state_survives_a_checkpoint(tmp_path):
-    from geo_transfer.stopping import BudgetMonitor
+    from geo_transfer.run.stopping import BudgetMonitor
 
     monitor = BudgetMonitor(StoppingRule(num_epochs=40))
     losses = [2.0 - 0.03 * e for e in range(25)] + [1.0] * 6
@@ -229,7 +229,7 @@ def test_retry_seeds_and_directories():
 
 
 def test_a_run_that_did_not_learn_is_retried_with_the_next_seed(tmp_path, monkeypatch):
-    from geo_transfer import sweeps
+    from geo_transfer.run import sweeps
 
     cfg = compose(["experiment=kitti_grid"], tmp_path)
     calls = []

@@ -260,7 +260,7 @@ def test_ln_post_is_refused_for_a_timm_trunk(small):
 @pytest.mark.parametrize("task", ["rigid", "fmatrix"])
 @pytest.mark.parametrize("name", BEYOND_PAPER_BACKBONES)
 def test_two_training_steps_on_the_sample_data(name, task, small, tmp_path):
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     m = train(compose([f"task={task}", "data=sample", *FAST_COMMON, f"backbone={name}", "backbone.pretrained=false",
                        "trainer.max_steps=2", "data.batch_size=2", "data.n=4", "+trainer.limit_val_batches=1",
@@ -290,7 +290,7 @@ def test_full_backbone(name):
 @pytest.mark.parametrize("task", ["rigid", "fmatrix"])
 @pytest.mark.parametrize("name", BEYOND_PAPER_BACKBONES)
 def test_full_backbone_trains_two_steps(name, task, tmp_path):
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     m = train(compose([f"task={task}", "data=sample", *FAST_COMMON, f"backbone={name}", "backbone.pretrained=false",
                        "trainer.max_steps=2", "data.batch_size=2", "data.n=4", "+trainer.limit_val_batches=1",

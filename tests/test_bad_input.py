@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 from hydra.utils import get_class
 
-from geo_transfer.checkpoints import CONFIG_KEY, load_checkpoint
 from geo_transfer.data import (
     correspondences,
     fmatrix_pairs,
@@ -26,7 +25,8 @@ from geo_transfer.errors import ConfigError, DataError, DataKeyError, DataNotFou
 from geo_transfer.models.backbones import WeightsNotFoundError, create_backbone
 from geo_transfer.models.tasks import make_task
 from geo_transfer.results.collect import collect_runs
-from geo_transfer.training import train
+from geo_transfer.run.stored_config import CONFIG_KEY, load_checkpoint
+from geo_transfer.run.training import train
 
 from conftest import FAST_COMMON, FAST_RIGID, ROOT, compose
 
@@ -239,7 +239,7 @@ def test_evaluate_data_overrides_apply_on_top_of_the_checkpoint(trained, tmp_pat
 
 
 def test_evaluation_config_merges_data_overrides(trained, tmp_path):
-    from geo_transfer.training import evaluation_config
+    from geo_transfer.run.stored_config import evaluation_config
 
     best = trained / "checkpoints" / "best.ckpt"
     cfg = compose([f"ckpt_path={best}", "data.num_workers=3", "data.batch_size=2"], tmp_path, config_name="eval")
@@ -350,12 +350,12 @@ def test_bad_values_are_named_before_any_data_is_read(tmp_path, monkeypatch, cap
 
 def test_a_bug_shows_its_traceback_and_does_not_exit_2(tmp_path, monkeypatch, capsys):
     # Only the project's own error type is a user error; a KeyError deep in the code is a bug to see.
-    from geo_transfer import sweeps
+    from geo_transfer.run import prepare
 
     def bug(cfg):
         raise KeyError("F")
 
-    monkeypatch.setattr(sweeps, "check_required", bug)
+    monkeypatch.setattr(prepare, "check_required", bug)
     run = tmp_path / "run"
     code, err = _main("train.py", TINY_RUN, run, monkeypatch, capsys)
     assert code == 1 and "Traceback (most recent call last)" in err and "KeyError: 'F'" in err, err[-3000:]
@@ -400,7 +400,7 @@ def test_runs_sharing_a_cache_keep_each_others_entries(tmp_path):
 def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path, monkeypatch):
     import torch
 
-    from geo_transfer import checkpoints, runs
+    from geo_transfer.run import checkpoints, resume
 
     ck = tmp_path / "checkpoints"
     ck.mkdir()
@@ -418,7 +418,7 @@ def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path
     run = _copy_run(trained, tmp_path / "again", finished=False)
     stray = run / "checkpoints" / ".last.ckpt.99999.tmp"
     stray.write_bytes(b"trunc")
-    plan = runs.prepare_run(run, run / "checkpoints", resume=True)
+    plan = resume.prepare_run(run, run / "checkpoints", resume=True)
     assert plan.resume_from == run / "checkpoints" / "last.ckpt" and not stray.exists()
 
 
@@ -443,13 +443,13 @@ def test_bad_composition_exits_2_before_any_data_is_read(tmp_path, task, overrid
 
 
 def test_backbone_input_size_is_a_knob_the_crop_follows(tmp_path):
-    from geo_transfer import validate
+    from geo_transfer.run import prepare
 
     cfg = compose([*FAST_RIGID, "backbone=tiny_vit", "backbone.img_size=160", "data.crop_size=160"], tmp_path)
-    validate.check_input_size(cfg)  # a ViT at another size, with the crop to match
+    prepare.check_input_size(cfg)  # a ViT at another size, with the crop to match
     cfg = compose([*FAST_RIGID, "backbone=tiny_vit", "backbone.img_size=160"], tmp_path)
     with pytest.raises(ConfigError, match=r"data\.crop_size=224 is not the input size 160 of backbone=tiny_vit .*or backbone\.img_size=224"):
-        validate.check_input_size(cfg)
+        prepare.check_input_size(cfg)
 
 
 def test_evaluate_refuses_a_data_range_the_checkpoint_was_not_trained_for(trained, tmp_path, monkeypatch, capsys):
@@ -461,7 +461,7 @@ def test_evaluate_refuses_a_data_range_the_checkpoint_was_not_trained_for(traine
 
 
 def test_evaluate_refuses_a_model_override_the_checkpoint_would_overrule(trained, tmp_path):
-    from geo_transfer.training import evaluation_config
+    from geo_transfer.run.stored_config import evaluation_config
 
     best = trained / "checkpoints" / "best.ckpt"
     stored = load_checkpoint(best)[CONFIG_KEY]
@@ -571,7 +571,7 @@ def test_user_errors_are_the_project_error_type(tmp_path, call, kind, pattern):
 
 
 def test_sweep_plan_exits_2_on_bad_input_only(monkeypatch, capsys):
-    from geo_transfer import plan
+    from geo_transfer.run import plan
 
     for bad, pattern in [("data.n=abc", r"error: data\.n='abc': expected a positive integer"),
                          ("experiment=nonesuch", r"error: In 'train': Could not find 'experiment/nonesuch'")]:

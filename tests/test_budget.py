@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from omegaconf import OmegaConf
 
-from geo_transfer.budget import apply_budget, epochs_for
+from geo_transfer.run.budget import apply_budget, epochs_for
 
 from conftest import compose
 

@@ -44,7 +44,7 @@ def test_data_normalization_is_the_registry_entry(backbone, data, tmp_path):
 
 
 def test_cross_domain_data_normalization_follows_the_source_network(tmp_path):
-    from geo_transfer.runs import adopt_source_model
+    from geo_transfer.run.stored_config import adopt_source_model
 
     source = OmegaConf.to_container(compose(["task=fmatrix", "backbone=clip_vitb32"], tmp_path), resolve=True)
     cfg = compose(["experiment=cross_domain", "backbone=tiny_resnet", "init_ckpt=x.ckpt"], tmp_path)
@@ -55,7 +55,7 @@ def test_cross_domain_data_normalization_follows_the_source_network(tmp_path):
 
 def test_records_that_still_hold_registry_facts_match_the_same_config(tmp_path):
     """A run directory recorded when the backbone YAMLs restated the registry is the same config, not another."""
-    from geo_transfer.runs import config_differences
+    from geo_transfer.run.resume import config_differences
 
     new = OmegaConf.to_container(compose(["backbone=clip_vitb32"], tmp_path), resolve=True)
     spec = REGISTRY["clip_vitb32"]

@@ -13,9 +13,9 @@ from scipy import stats
 from test_backbones_beyond import small  # noqa: F401  (the fixture: the four backbones built small)
 
 from geo_transfer.models.backbones import controlled_pairs
-from geo_transfer.plan import compose_jobs, format_plan, job_plan, total_steps
 from geo_transfer.results.collect import metrics_row, tidy_frame
 from geo_transfer.results.controlled import pair_tests, plot_controlled_pairs
+from geo_transfer.run.plan import compose_jobs, format_plan, job_plan, total_steps
 
 PAIRED = [name for pair in controlled_pairs().values() for name in pair]
 KITTI_RATIOS = [0.2, 0.1, 0.05, 0.0375, 0.025, 0.015, 0.008, 0.004]
@@ -58,7 +58,7 @@ def test_adapters_grid_pairs_lora_with_the_freezing_depths(grids):
 
 
 def test_sweeps_plan_prints_the_jobs_and_totals(grids):
-    """What `python -m geo_transfer.sweeps plan experiment=<grid>` prints (plan.format_plan of the same jobs)."""
+    """What `python -m geo_transfer.run.sweeps plan experiment=<grid>` prints (plan.format_plan of the same jobs)."""
     for name, jobs, prefix in (("controlled_grid", 96, "backbone="), ("adapters_grid", 240, "adaptation=")):
         printed = format_plan([job_plan(cfg, job) for job, cfg in grids[name]])
         assert f"{jobs} jobs, " in printed and "optimizer steps in total" in printed
@@ -119,7 +119,7 @@ def test_a_tiny_controlled_grid_runs_end_to_end_into_the_figure(tmp_path):
     from omegaconf import open_dict
 
     from geo_transfer.results.__main__ import main as results_main
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     tiny = ["task=fmatrix", "data=sample", "protocol=ours", "budget.mode=steps", "data.n=4", "data.split=0,1",
             "trainer=cpu", "logger=none", "trainer.max_steps=2", "data.batch_size=2", "data.num_workers=0",

@@ -13,7 +13,7 @@ from test_data_kitti import H, W, kitti_dm, make_kitti
 from geo_transfer.data import commands, imagenette_official, kitti_official
 from geo_transfer.data.check import check_run_data
 from geo_transfer.errors import DataError
-from geo_transfer.training import train
+from geo_transfer.run.training import train
 
 from conftest import FAST_COMMON, compose
 

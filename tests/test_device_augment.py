@@ -180,7 +180,7 @@ def test_kitti_loader_batches_match_on_both_paths(shared_data, tmp_path):
 
 def test_fmatrix_training_on_the_device_path_follows_the_per_item_path(tmp_path):
     """Through Lightning: the data module's hook renders F batches, and training sees what the per-item path gives."""
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     from conftest import FAST_COMMON, compose
 
@@ -196,7 +196,7 @@ def test_fmatrix_training_on_the_device_path_follows_the_per_item_path(tmp_path)
 
 def test_training_on_the_device_path_is_reproducible(tmp_path):
     """Through Lightning: the batch is rendered in on_after_batch_transfer, and a seed fixes the run."""
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     from conftest import FAST_RIGID, compose
 

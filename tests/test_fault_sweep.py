@@ -20,7 +20,7 @@ import torch
 from lightning.pytorch import Callback
 
 from geo_transfer.results import collect_runs
-from geo_transfer.runs import InterruptedRecord
+from geo_transfer.run.record import InterruptedRecord
 
 from conftest import FAST_COMMON, ROOT
 

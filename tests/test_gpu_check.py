@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from geo_transfer.plan import main as plan_main
+from geo_transfer.run.plan import main as plan_main
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT_FILES = {"throughput.json", "loaders.json", "compile.json", "gpu_check.json", "gpu_check.md", "gpu_check.log"}

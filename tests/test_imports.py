@@ -123,3 +123,19 @@ def test_every_module_imports_in_a_fresh_interpreter():
     result = subprocess.run([sys.executable, "-c", code, *names], cwd=ROOT, capture_output=True, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
+
+
+def test_the_run_lifecycle_is_imported_from_above_only():
+    # run/ sits on top of models/, data/, geometry/, baselines/: they never import it. Two readers below it use one
+    # module each: results/ reads the run records (run.record, which imports no torch), and data's prepare command
+    # composes a sweep's jobs (run.plan).
+    allowed = {"geo_transfer.results": {"geo_transfer.run.record"}, "geo_transfer.data": {"geo_transfer.run.plan"}}
+    edges = sorted(f"{m} -> {t}" for m, targets in import_graph().items() if not m.startswith("geo_transfer.run")
+                   for t in targets if t == "geo_transfer.run" or t.startswith("geo_transfer.run.")
+                   if t not in next((v for k, v in allowed.items() if m == k or m.startswith(k + ".")), set()))
+    assert edges == []
+
+
+def test_the_run_record_imports_only_the_error_types():
+    record = import_graph()["geo_transfer.run.record"]
+    assert record <= {"geo_transfer.errors", "geo_transfer.run"}, record

@@ -26,7 +26,7 @@ def _step(path: Path) -> int:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> tuple[Path, dict]:
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     tmp = tmp_path_factory.mktemp("reference")
     return tmp / "run", train(compose(RUN, tmp))
@@ -42,7 +42,7 @@ def test_last_checkpoint_holds_the_last_validation_whatever_the_best(reference):
 
 
 def test_resume_continues_from_the_last_validation(reference, tmp_path, caplog, monkeypatch):
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     def config():
         cfg = compose(RUN, tmp_path)

@@ -12,7 +12,7 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from omegaconf import OmegaConf
 
-from geo_transfer.runs import run_name, sweep_dir_name, uses_gpu
+from geo_transfer.run.naming import run_name, sweep_dir_name, uses_gpu
 
 from conftest import CONF_DIR, FAST_RIGID, ROOT
 

@@ -169,13 +169,13 @@ LORA_RUN = [*FAST_RIGID, "backbone=tiny_vit", "finetune=lora", "lora.rank=4", "l
 
 
 def test_metrics_record_the_adapters_and_evaluate_rebuilds_the_checkpoint(tmp_path):
-    from geo_transfer.training import evaluate, train
+    from geo_transfer.run.training import evaluate, train
 
     m = train(compose(LORA_RUN, tmp_path))
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert on_disk["finetune"] == "lora" and on_disk["lora"] == m["lora"]
     assert m["lora"]["rank"] == 4 and m["lora"]["alpha"] == 16 and m["lora"]["target_modules"] == ["attn.qkv", "attn.proj"]
-    from geo_transfer.training import build_module
+    from geo_transfer.run.training import build_module
 
     model = build_module(compose(LORA_RUN, tmp_path / "again"))  # the same network
     head_and_encoder = sum(p.numel() for n, p in model.named_parameters() if not n.startswith("encoder.backbone."))
@@ -194,7 +194,7 @@ def test_metrics_record_the_adapters_and_evaluate_rebuilds_the_checkpoint(tmp_pa
 def test_resume_is_bit_identical(tmp_path, monkeypatch, caplog):
     import logging
 
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     whole = train(compose(LORA_RUN, tmp_path / "whole"))
     cfg = compose(LORA_RUN, tmp_path / "stopped")

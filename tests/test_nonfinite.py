@@ -13,11 +13,11 @@ import torch
 from lightning.pytorch import Callback
 from omegaconf import open_dict
 
-from geo_transfer import runs
 from geo_transfer.errors import NonFiniteError
 from geo_transfer.results import collect_runs
 from geo_transfer.results.tables import summary_table, to_markdown
-from geo_transfer.runs import FailureRecord, InterruptedRecord, RunRecord
+from geo_transfer.run import record as run_record
+from geo_transfer.run.record import FailureRecord, InterruptedRecord, RunRecord
 
 from conftest import FAST_RIGID, compose
 
@@ -58,7 +58,7 @@ class PoisonAt(Callback):
     ("test", r"the test prediction \(batch 0\) is nan at step 4: the run diverged"),
 ])
 def test_a_nan_stops_the_run_naming_stage_step_and_value(tmp_path, stage, pattern):
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     cfg = compose(RUN, tmp_path)
     with open_dict(cfg):
@@ -103,7 +103,7 @@ def test_every_record_is_strict_json(tmp_path):
     assert _strict(failure.write(tmp_path / "b"))["config"]["optim"] == {"lr": "nan", "x": "inf"}
     _strict(InterruptedRecord(signal="SIGTERM", step=3).write(tmp_path / "c"))
     with pytest.raises(ValueError):  # anything else non-finite is a bug to see, never a non-strict file
-        runs.write_json(tmp_path / "d" / "x.json", {"wall_time_s": math.inf})
+        run_record.write_json(tmp_path / "d" / "x.json", {"wall_time_s": math.inf})
     assert not (tmp_path / "d" / "x.json").exists()
 
 

@@ -87,7 +87,7 @@ def test_pose_auc_metric_over_batches_equals_the_function():
 
 
 def test_model_and_baselines_report_pose_metrics(tmp_path):
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     cfg = compose(["task=fmatrix", "data=sample", "backbone=tiny_resnet", "trainer=cpu", "logger=none",
                    "data.batch_size=4", "data.num_workers=0", "trainer.enable_progress_bar=false", "panel_pairs=0",
@@ -176,7 +176,7 @@ def test_sequential_pairs_over_a_list_of_frame_gaps(tmp_path):
 
 @pytest.mark.parametrize("baseline", ["sift_magsac", "orb_ransac", "eight_point"])
 def test_new_baselines_through_evaluate(baseline, tmp_path):
-    from geo_transfer.training import evaluate
+    from geo_transfer.run.training import evaluate
 
     # protocol=ours: one centre-crop pass of colour images (the authors' grayscale, jittered random crops make
     # ORB on these 4 scenes no better than the constant F's rotation)

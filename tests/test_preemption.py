@@ -18,8 +18,9 @@ import torch
 from lightning.pytorch import Callback
 from omegaconf import open_dict
 
-from geo_transfer import runs
-from geo_transfer.runs import InterruptedRecord
+from geo_transfer.run import lock
+from geo_transfer.run import record as run_record
+from geo_transfer.run.record import InterruptedRecord
 
 from conftest import FAST_RIGID, ROOT, compose
 
@@ -61,7 +62,7 @@ def _config(tmp_path: Path, step: int | None = None, signum: int = signal.SIGTER
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict:
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     return train(_config(tmp_path_factory.mktemp("reference")))
 
@@ -70,33 +71,33 @@ def reference(tmp_path_factory) -> dict:
                          ids=["SIGUSR1-mid-interval", "SIGTERM-at-a-validation-step"])
 def test_a_signal_saves_the_step_records_the_interruption_and_the_rerun_resumes(reference, tmp_path, monkeypatch,
                                                                                  step, signum):
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     run = tmp_path / "run"
     last = run / "checkpoints" / "last.ckpt"
     with pytest.raises(SystemExit) as stopped:
         train(_config(tmp_path, step, signum))
     assert stopped.value.code == 128 + signum  # 138 for SIGUSR1, 143 for SIGTERM
-    record = InterruptedRecord.read(run / runs.INTERRUPTED_FILE)
+    record = InterruptedRecord.read(run / run_record.INTERRUPTED_FILE)
     assert (record.signal, record.step, record.checkpoint, record.pid) == (signal.Signals(signum).name, step,
                                                                            str(last), os.getpid())
     # at once: the step under way, not the last validation (step 3); at step 4 after that step's validation
     assert _step(last) == step
     assert not (run / "metrics.json").exists() and not (run / "failed.json").exists()
-    assert not (run / runs.LOCK_FILE).exists()
+    assert not (run / lock.LOCK_FILE).exists()
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handlers are put back
 
     monkeypatch.setattr(SignalAtStep, "armed", False)
     resumed = train(_config(tmp_path, step, signum))
     assert resumed["test"] == reference["test"]  # exactly, on CPU
     assert resumed["val_best"] == reference["val_best"] == {"step": 4.0}
-    assert not (run / runs.INTERRUPTED_FILE).exists()
+    assert not (run / run_record.INTERRUPTED_FILE).exists()
 
 
 def test_a_moved_run_directory_resumes_with_its_best_checkpoint(reference, tmp_path, monkeypatch):
     """Stopped at step 6 (best: step 4), moved, resumed: the best must stay step 4. Lightning drops the best score
     when the checkpoint directory has changed; the resume then wrote best-v1.ckpt at step 8 and tested that."""
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     first = _interrupted(tmp_path / "first")
     second = tmp_path / "second" / "run"
@@ -125,7 +126,7 @@ def test_a_moved_run_without_its_best_checkpoint_is_refused(tmp_path, monkeypatc
 
 def _interrupted(tmp_path: Path) -> Path:
     """A run directory stopped by SIGTERM at step 6 (after the first validation, which wrote best.ckpt)."""
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     with pytest.raises(SystemExit):
         train(_config(tmp_path, 6))
@@ -147,10 +148,10 @@ def test_sigterm_to_the_command_line_exits_143_with_the_record(tmp_path):
     job.send_signal(signal.SIGTERM)
     out = job.communicate(timeout=300)[0]
     assert job.returncode == 143, out[-3000:]
-    record = InterruptedRecord.read(run / runs.INTERRUPTED_FILE)
+    record = InterruptedRecord.read(run / run_record.INTERRUPTED_FILE)
     assert record.signal == "SIGTERM" and record.step == _step(last) and 4 <= record.step < 40
     assert not (run / "metrics.json").exists() and not (run / "failed.json").exists()
-    assert not (run / runs.LOCK_FILE).exists()
+    assert not (run / lock.LOCK_FILE).exists()
     assert re.search(rf"interrupted by SIGTERM after step {record.step}", (run / "train.log").read_text())
 
 
@@ -158,15 +159,15 @@ def test_submitits_handler_runs_after_the_checkpoint_and_lightnings_requeue_is_o
     """Under submitit its own handler of its signal (SIGUSR2: requeue, then ``sys.exit(-1)``) is installed before
     the run starts; it must run once the checkpoint and the record are written, and its exit must stand.
     Lightning's SLURM auto-requeue (a second requeue, hpc_ckpt_*.ckpt in the working directory) stays off."""
-    from geo_transfer.preemption import cluster_plugins
-    from geo_transfer.training import train
+    from geo_transfer.run.preemption import cluster_plugins
+    from geo_transfer.run.training import train
 
     run = tmp_path / "run"
     seen = []
 
     def submitit_requeue(signum, frame):  # what submitit's SignalHandler.checkpoint_and_try_requeue does last
         seen.append((signum, _step(run / "checkpoints" / "last.ckpt"),
-                     InterruptedRecord.read(run / runs.INTERRUPTED_FILE).signal))
+                     InterruptedRecord.read(run / run_record.INTERRUPTED_FILE).signal))
         raise SystemExit(-1)
 
     previous = signal.signal(signal.SIGUSR2, submitit_requeue)

@@ -8,8 +8,8 @@ import logging
 import pytest
 
 from geo_transfer.data.prepare import distinct_setups, prepare
-from geo_transfer.plan import compose_jobs
-from geo_transfer.training import train
+from geo_transfer.run.plan import compose_jobs
+from geo_transfer.run.training import train
 
 from conftest import compose
 

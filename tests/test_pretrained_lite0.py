@@ -26,7 +26,7 @@ from geo_transfer.models.backbones import (
     sha256_of,
     weights_record,
 )
-from geo_transfer.training import train
+from geo_transfer.run.training import train
 
 from conftest import FAST_RIGID, compose
 

@@ -19,8 +19,8 @@ from test_data_kitti import kitti_dm as synthetic_dm
 from geo_transfer.data.images import Jitter
 from geo_transfer.data.subsets import proportional_quotas, window_anchor, window_growth_order
 from geo_transfer.metrics import SED, AlgebraicPooled, SEDPooled
-from geo_transfer.plan import JobPlan, format_plan, grid_jobs, main, plan, steps_per_epoch
-from geo_transfer.training import train
+from geo_transfer.run.plan import JobPlan, format_plan, grid_jobs, main, plan, steps_per_epoch
+from geo_transfer.run.training import train
 
 from conftest import compose
 

@@ -2,7 +2,7 @@
 
 The reference data (``geo_transfer/results/paper_tables.yaml``) is checked against a second, independent entry
 of the same numbers below: every value with the table, row and column it comes from. Tiny sweeps are written
-through :class:`geo_transfer.runs.RunRecord`, as training writes them, with values chosen so that means, standard
+through :class:`geo_transfer.run.record.RunRecord`, as training writes them, with values chosen so that means, standard
 deviations, ratios and the spread flag can be worked out by hand.
 """
 
@@ -25,7 +25,7 @@ from geo_transfer.results.paper import (
     paper_markdown,
     per_split,
 )
-from geo_transfer.runs import RunRecord
+from geo_transfer.run.record import RunRecord
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from geo_transfer import checkpoints, runs
 from geo_transfer.errors import DataError
-from geo_transfer.runs import RunLock, RunLockedError
+from geo_transfer.run import checkpoints, lock
+from geo_transfer.run.lock import RunLock, RunLockedError
 
 from conftest import ROOT
 
@@ -32,7 +32,7 @@ def _tiny_run():
 
 def _holder(run_dir: Path) -> subprocess.Popen:
     """Another process that holds ``run_dir``'s lock until it is killed (what a training run does)."""
-    code = ("import sys, time; from pathlib import Path; from geo_transfer.runs import RunLock\n"
+    code = ("import sys, time; from pathlib import Path; from geo_transfer.run.lock import RunLock\n"
             "with RunLock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(600)")
     holder = subprocess.Popen([sys.executable, "-c", code, str(run_dir)], cwd=ROOT, stdout=subprocess.PIPE,
                               text=True)
@@ -56,7 +56,7 @@ def test_a_second_process_in_a_run_directory_is_refused_naming_the_first(tmp_pat
         assert not (run / "failed.json").exists() and not (run / "checkpoints").exists()
         assert (run / ".hydra" / "config.yaml").read_text() == "# the running job's config\n"
         with pytest.raises(RunLockedError, match=f"in use by pid {holder.pid}"):  # and train() itself
-            from geo_transfer.training import train
+            from geo_transfer.run.training import train
 
             from conftest import compose
 
@@ -66,28 +66,28 @@ def test_a_second_process_in_a_run_directory_is_refused_naming_the_first(tmp_pat
         holder.kill()
         holder.wait()
     # the holder died without removing its lock (SIGKILL): stale, replaced, and the run goes ahead
-    assert (run / runs.LOCK_FILE).is_file()
+    assert (run / lock.LOCK_FILE).is_file()
     code, err = _main("train.py", _tiny_run(), run, monkeypatch, capsys)
     assert code == 0, err[-3000:]
-    assert (run / "metrics.json").is_file() and not (run / runs.LOCK_FILE).exists()  # released on exit
+    assert (run / "metrics.json").is_file() and not (run / lock.LOCK_FILE).exists()  # released on exit
     assert f"replacing the stale lock of pid {holder.pid}" in (run / "train.log").read_text()
 
 
 def test_a_lock_is_released_on_an_error_and_kept_for_a_live_or_remote_holder(tmp_path):
     run = tmp_path / "run"
     with pytest.raises(RuntimeError), RunLock(run):
-        assert json.loads((run / runs.LOCK_FILE).read_text())["pid"] == os.getpid()
+        assert json.loads((run / lock.LOCK_FILE).read_text())["pid"] == os.getpid()
         raise RuntimeError("the run failed")
-    assert not (run / runs.LOCK_FILE).exists()
+    assert not (run / lock.LOCK_FILE).exists()
     # a lock on another host cannot be checked from here: refused, saying how to remove it
-    (run / runs.LOCK_FILE).write_text(json.dumps({"pid": 1, "host": "node-7", "time": "2025-01-01T00:00:00"}))
+    (run / lock.LOCK_FILE).write_text(json.dumps({"pid": 1, "host": "node-7", "time": "2025-01-01T00:00:00"}))
     with pytest.raises(RunLockedError, match=r"in use by pid 1 on node-7 .*remove .*run\.lock"):
         RunLock(run).acquire()
     # this host, a pid that now belongs to another process (a reused pid): stale
-    (run / runs.LOCK_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "start": 1}))
+    (run / lock.LOCK_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "start": 1}))
     with RunLock(run):
-        assert json.loads((run / runs.LOCK_FILE).read_text())["start"] == runs._process_start(os.getpid())
-    assert not (run / runs.LOCK_FILE).exists()
+        assert json.loads((run / lock.LOCK_FILE).read_text())["start"] == lock._process_start(os.getpid())
+    assert not (run / lock.LOCK_FILE).exists()
 
 
 
@@ -97,7 +97,7 @@ def test_the_run_directory_check_refuses_a_live_lock_on_rank_zero_only(tmp_path,
     from lightning.pytorch.utilities import rank_zero_only
     from omegaconf import OmegaConf
 
-    from geo_transfer.cli import CheckRunDirectory
+    from geo_transfer.run.cli import CheckRunDirectory
 
     run = tmp_path / "run"
     config = OmegaConf.create({"hydra": {"run": {"dir": str(run)}, "output_subdir": ".hydra"}})

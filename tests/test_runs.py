@@ -1,5 +1,5 @@
 """The run directory and its record: run names, skip/resume/force, the atomic checkpoint writer,
-``metrics.json`` / ``failed.json`` written through :mod:`geo_transfer.runs` and read back by
+``metrics.json`` / ``failed.json`` written through :mod:`geo_transfer.run.record` and read back by
 :mod:`geo_transfer.results`, and rebuilding a network from a stored config."""
 
 from __future__ import annotations
@@ -15,21 +15,13 @@ import torch
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import OmegaConf
 
-from geo_transfer import checkpoints, runs
-from geo_transfer.checkpoints import AtomicCheckpointIO
 from geo_transfer.results import collect_runs
-from geo_transfer.runs import (
-    METRICS_FILE,
-    FailureRecord,
-    RecordError,
-    RunPlan,
-    RunRecord,
-    adopt_source_model,
-    completed_record,
-    model_config,
-    prepare_run,
-    run_name,
-)
+from geo_transfer.run import checkpoints, record
+from geo_transfer.run.checkpoints import AtomicCheckpointIO
+from geo_transfer.run.naming import run_name
+from geo_transfer.run.record import METRICS_FILE, FailureRecord, RecordError, RunRecord, completed_record
+from geo_transfer.run.resume import RunPlan, prepare_run
+from geo_transfer.run.stored_config import adopt_source_model, model_config
 
 from conftest import ROOT, compose
 
@@ -224,14 +216,14 @@ def test_an_interrupted_record_write_keeps_the_previous_file(tmp_path, monkeypat
     def killed(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(runs.os, "replace", killed)
+    monkeypatch.setattr(record.os, "replace", killed)
     with pytest.raises(OSError, match="disk full"):
         _record(test={"shift_l2_px": 99.0}).write(tmp_path)
     assert RunRecord.read(path).test["shift_l2_px"] == 3.25 and [p.name for p in tmp_path.iterdir()] == [METRICS_FILE]
 
 
 def test_the_results_read_records_without_torch():
-    # geo_transfer.runs is the results' reader: it must not make them import torch or Lightning.
+    # geo_transfer.run.record is the results' reader: it must not make them import torch or Lightning.
     code = "import sys, geo_transfer.results; print(sorted(m for m in ('torch', 'lightning') if m in sys.modules))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})

@@ -7,9 +7,9 @@ import re
 
 import pytest
 
-from geo_transfer import validate
 from geo_transfer.errors import ConfigError
-from geo_transfer.schema import check_types, entry, untyped_keys, wrong_value
+from geo_transfer.run import prepare
+from geo_transfer.run.schema import check_types, entry, untyped_keys, wrong_value
 
 from conftest import CONF_DIR, ROOT
 
@@ -96,7 +96,7 @@ def test_every_key_the_readme_sets_refuses_a_value_of_the_wrong_type(composed):
         with open_dict(cfg):
             OmegaConf.update(cfg, key, wrong_value(key), merge=False, force_add=True)
         with pytest.raises(ConfigError, match=rf"^{re.escape(key)}=.*: expected ") as refused:
-            validate.check_numbers(cfg, [f"{key}=..."])
+            prepare.check_numbers(cfg, [f"{key}=..."])
         assert "\n" not in str(refused.value)
 
 
@@ -131,4 +131,4 @@ def test_the_message_names_the_key_the_command_line_set(composed):
     # data.max_angle_deg follows task.max_angle_deg: the error names the key that was typed, not its copy
     cfg = composed("train", ["task=rigid", "task.max_angle_deg=wide"])
     with pytest.raises(ConfigError, match=r"^task\.max_angle_deg='wide': expected a number in \(0, 180\]$"):
-        validate.check_numbers(cfg, ["task.max_angle_deg=wide"])
+        prepare.check_numbers(cfg, ["task.max_angle_deg=wide"])

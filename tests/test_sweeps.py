@@ -20,7 +20,7 @@ from torch.utils.data import Dataset
 
 from geo_transfer.data.base import PairDataModule, ShardSampler, TrainSampler, item_rng
 from geo_transfer.models.backbones import BACKBONES
-from geo_transfer.sweeps import check_ddp_launch, check_required
+from geo_transfer.run.prepare import check_ddp_launch, check_required
 
 from conftest import CONF_DIR, FAST_RIGID, ROOT, StopAtStep, compose
 
@@ -268,7 +268,7 @@ RESUMABLE = [*FAST_RIGID, *TINY, "data.n=8", "trainer.max_steps=8", "trainer.val
 @pytest.mark.slow
 @pytest.mark.parametrize("stop, workers", [(4, 0), (7, 1)], ids=["mid-epoch", "epoch-end"])
 def test_interrupted_run_resumes_to_the_same_metrics(tmp_path, caplog, monkeypatch, stop, workers):
-    from geo_transfer.training import train
+    from geo_transfer.run.training import train
 
     overrides = [*RESUMABLE, f"data.num_workers={workers}"]
     reference = train(compose(overrides, tmp_path / "ref"))
@@ -340,7 +340,8 @@ def test_failed_job_does_not_stop_the_sweep_and_rerun_skips(tmp_path, sweep_cach
 
 @pytest.mark.slow
 def test_cross_domain_zero_shot_and_head_fine_tuning(tmp_path):
-    from geo_transfer.training import load_checkpoint, train
+    from geo_transfer.run.stored_config import load_checkpoint
+    from geo_transfer.run.training import train
 
     data = ["data=sample", "task=fmatrix", "data.n=8", "data.batch_size=4", "data.num_workers=0",
             "++data.scene.train_scenes=32", "++data.scene.val_scenes=4", "++data.scene.test_scenes=4",

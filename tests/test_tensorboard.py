@@ -2,7 +2,7 @@
 
 import torch
 
-from geo_transfer.tensorboard import PRED_COLOR, TRUE_COLOR, fundamental_panel, rigid_panel
+from geo_transfer.run.tensorboard import PRED_COLOR, TRUE_COLOR, fundamental_panel, rigid_panel
 
 S = 32
 GRAY = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)  # mean, std: black images stay black

@@ -5,7 +5,8 @@ import json
 import pytest
 import torch
 
-from geo_transfer.training import CONFIG_KEY, evaluate, train
+from geo_transfer.run.stored_config import CONFIG_KEY
+from geo_transfer.run.training import evaluate, train
 
 from conftest import FAST_RIGID, compose
 

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from geo_transfer.models.backbones import sha256_of
-from geo_transfer.training import train
+from geo_transfer.run.training import train
 
 from conftest import ROOT, compose
 

@@ -26,7 +26,6 @@ optim:
   lr: 1.0e-3               # paper: 1e-4 over 3000 steps; 10x here for a 15x shorter budget
   backbone_lr: null
   weight_decay: 0.0
-  scheduler: null
 task:
   max_angle_deg: 30        # paper
   max_shift_px: 32         # paper

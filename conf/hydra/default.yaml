@@ -1,6 +1,6 @@
 # Run directories: outputs/<task>/runs/<time> for single runs; for sweeps
 # outputs/<task>/multiruns/<sweep>/<job>, where <sweep> is `sweep_name` or else the sweep's command-line
-# overrides (geo_transfer.runs.sweep_dir_name) and <job> the job's own (run_name): the same command
+# overrides (geo_transfer.run.naming.sweep_dir_name) and <job> the job's own (run_name): the same command
 # finds the same directories again, so completed jobs are skipped and interrupted ones resumed.
 run:
   dir: ${paths.log_dir}/${task.name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}
@@ -11,4 +11,4 @@ job:
   chdir: false
 callbacks:
   run_dir:                 # an unwritable run or sweep directory stops with one line naming it
-    _target_: geo_transfer.cli.CheckRunDirectory
+    _target_: geo_transfer.run.cli.CheckRunDirectory

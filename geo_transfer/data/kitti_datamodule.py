@@ -34,7 +34,7 @@ from geo_transfer.errors import ConfigError, DataError, DataNotFoundError
 from geo_transfer.geometry.camera import decompose_projection, pose_to_matrix, relative_pose
 
 #: Frames of each sequence of the KITTI Odometry benchmark (image_0 files of the original download, the lines of its
-#: times.txt): what ``python -m geo_transfer.sweeps plan`` sizes a ``data.ratio`` job by without reading the data.
+#: times.txt): what ``python -m geo_transfer.run.sweeps plan`` sizes a ``data.ratio`` job by without reading the data.
 SEQUENCE_FRAMES = {"00": 4541, "01": 1101, "02": 4661, "03": 801, "04": 271, "05": 2761, "06": 1101, "07": 1101,
                    "08": 4071, "09": 1591, "10": 1201}
 

@@ -1,6 +1,6 @@
 """Building every cache of a grid once: ``python -m geo_transfer.data prepare experiment=<grid> [overrides ...]``.
 
-The jobs of a grid are composed as ``python train.py -m`` would start them (:func:`geo_transfer.plan.compose_jobs`,
+The jobs of a grid are composed as ``python train.py -m`` would start them (:func:`geo_transfer.run.plan.compose_jobs`,
 the same overrides), and grouped by what their data setup reads and caches: jobs that differ only in the backbone
 (its normalization), the loader or the augmentation share one setup, so the 147 jobs of ``kitti_grid`` are 21
 setups (7 sizes x 3 splits) over one val and one test set. Every setup's tree is checked first
@@ -85,7 +85,7 @@ def prepare(overrides: Sequence[str], workers: int | None = None) -> dict[str, i
         ConfigError: the overrides compose no job, or a data setup without caches.
         DataError: a job's tree lacks what it reads (the check's first problem; nothing is built then).
     """
-    from geo_transfer.plan import compose_jobs
+    from geo_transfer.run.plan import compose_jobs
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     threads = workers or available_cpus()

@@ -27,7 +27,7 @@ if TYPE_CHECKING:  # torch is imported by the callers; this module only applies 
 FINETUNE_MODES = ("full", "head_conv", "head", "lora")
 
 #: Backbone config keys that say what trains rather than what the network is: a run that starts from a
-#: stored network (cross-domain ``init_ckpt``) keeps its own (:data:`geo_transfer.runs.KEEP_FROM_RUN`).
+#: stored network (cross-domain ``init_ckpt``) keeps its own (:data:`geo_transfer.run.stored_config.KEEP_FROM_RUN`).
 FREEZING_KEYS = ("freeze_blocks", "frozen", "freeze_stem")
 
 

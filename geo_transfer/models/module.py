@@ -1,20 +1,19 @@
 """The one LightningModule: Siamese backbone + pair encoder + task head.
 
-It is built from plain config dictionaries (``backbone``, ``encoder``, ``task``, ``optim``), which
+It is built from plain config dictionaries (``backbone``, ``encoder``, ``task``, ``optim``, ``scheduler``), which
 are saved as hyper-parameters, so a checkpoint rebuilds the same network without pickled modules.
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
 from typing import Any
 
 import lightning as L
-import torch
 from torch import Tensor
 from torchmetrics import MeanMetric
 
-from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import create_backbone
 from geo_transfer.models.encoder import PairEncoder
 from geo_transfer.models.freezing import check_finetune, check_lora_backbone, fixed_parts
@@ -33,14 +32,18 @@ class GeoTransferModule(L.LightningModule):
         backbone: backbone config (``name`` plus :func:`create_backbone` arguments; other keys ignored).
         encoder: :class:`PairEncoder` arguments (``inputs``, ``features``, ``conv_channels``, ``pool_kernel``).
         task: task config (``name`` plus the task's settings).
-        optim: ``lr`` (paper: 1e-4), ``backbone_lr`` (``None`` = ``lr``), ``weight_decay``.
+        optim: the optimizer: a ``torch.optim`` class (``_target_``, default Adam) and its arguments, ``lr``
+            (paper: 1e-4), ``weight_decay``, ..., plus ``backbone_lr`` (``None`` = ``lr``) and ``fused``
+            (:meth:`configure_optimizers`).
         finetune: what trains: ``full`` (all that the backbone config leaves unfrozen), ``head_conv``
             (the encoder's convolutions and the head), ``head`` (the head only), ``lora`` (low-rank adapters in
             the frozen backbone, the encoder's convolutions and the head); the rule is
             :mod:`geo_transfer.models.freezing`.
+        scheduler: a ``torch.optim.lr_scheduler`` class (``_target_``) and its arguments, or ``None``: a
+            constant learning rate (:meth:`configure_optimizers`).
         lora: with ``finetune=lora``, :func:`geo_transfer.models.lora.add_lora` arguments (``rank``, ``alpha``,
             ``dropout``, ``target_modules``); ignored otherwise.
-        panel_pairs: val pairs drawn in the TensorBoard image panel by :class:`geo_transfer.tensorboard.ValPanels`
+        panel_pairs: val pairs drawn in the TensorBoard image panel by :class:`geo_transfer.run.tensorboard.ValPanels`
             (0 disables it).
         compile: ``torch.compile`` the backbone in place (parameter names, so checkpoints, unchanged).
             (CNN backbones already run channels-last: see :class:`PairEncoder`.)
@@ -56,6 +59,7 @@ class GeoTransferModule(L.LightningModule):
         panel_pairs: int = 4,
         compile: bool = False,
         lora: dict | None = None,
+        scheduler: dict | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -74,9 +78,10 @@ class GeoTransferModule(L.LightningModule):
         self.test_metrics = self.task.make_metrics()
         # A metric object, not a plain value: Lightning's averaging of plain values over ranks weights
         # them by integer-divided batch counts, which is wrong for uneven test shards. NaN is kept (not dropped
-        # from the mean, torchmetrics' default), so a diverged loss shows (geo_transfer.finite).
+        # from the mean, torchmetrics' default), so a diverged loss shows (geo_transfer.run.finite).
         self.val_loss, self.test_loss = MeanMetric(nan_strategy="disable"), MeanMetric(nan_strategy="disable")
         self.optim_cfg = dict(optim)
+        self.scheduler_cfg = dict(scheduler) if scheduler is not None else None
         self.panel_pairs = panel_pairs
         for part in fixed_parts(net, self.encoder.conv, finetune):
             part.requires_grad_(False)
@@ -136,7 +141,7 @@ class GeoTransferModule(L.LightningModule):
         return pred
 
     def validation_step(self, batch: dict, batch_idx: int) -> Tensor:
-        # The prediction goes to the callbacks: geo_transfer.tensorboard.ValPanels draws the first batch.
+        # The prediction goes to the callbacks: geo_transfer.run.tensorboard.ValPanels draws the first batch.
         return self._eval_step(batch, "val", self.val_metrics)
 
     def on_validation_epoch_end(self) -> None:
@@ -150,25 +155,41 @@ class GeoTransferModule(L.LightningModule):
         return self._eval_step(batch, "test", self.test_metrics)  # the prediction: checked for NaN by a callback
 
     def configure_optimizers(self) -> Any:
-        lr = float(self.optim_cfg.get("lr", 1e-4))
-        backbone_lr = self.optim_cfg.get("backbone_lr")
-        wd = float(self.optim_cfg.get("weight_decay", 0.0))
+        """The optimizer of ``optim`` over two parameter groups, and the scheduler of ``scheduler``.
+
+        ``optim`` names a ``torch.optim`` class (``_target_``, built with ``_partial_`` once the parameters
+        exist; the paper's Adam when absent) and its arguments; two keys are the module's own and are not passed to
+        the class: ``backbone_lr``, the learning rate of the backbone's group (``None``: ``lr``), and ``fused``
+        (``None``: the fused CUDA kernel when the parameters are on a GPU, the same update up to rounding; else
+        the class's default). The groups, in this order: the trainable parameters outside the backbone (encoder
+        convolutions and head) at ``lr``, then the backbone's trainable ones. ``lr`` defaults to the paper's 1e-4.
+
+        ``scheduler`` (``None``: a constant learning rate) names a ``torch.optim.lr_scheduler`` class the same
+        way, stepped every optimizer step; its ``T_max``, when the class takes one and the config does not give
+        it, is the run's optimizer steps (``scheduler=cosine``: decay to 0 over the run).
+        """
+        from hydra.utils import instantiate
+
+        args = dict(self.optim_cfg)
+        args.setdefault("_target_", "torch.optim.Adam")
+        args["_partial_"] = True
+        lr = args["lr"] = float(args.get("lr", 1e-4))
+        backbone_lr = args.pop("backbone_lr", None)
+        fused = args.pop("fused", None)
+        if fused is None:
+            fused = self.device.type == "cuda"
+        if fused:
+            args["fused"] = True
         bb = [p for p in self.backbone.parameters() if p.requires_grad]
         rest = [p for n, p in self.named_parameters() if p.requires_grad and not n.startswith("encoder.backbone.")]
         groups = [{"params": rest, "lr": lr}]
         if bb:
             groups.append({"params": bb, "lr": float(backbone_lr) if backbone_lr is not None else lr})
-        # optim.fused: null = the fused CUDA kernel when the parameters are on a GPU (same update up to rounding),
-        # else PyTorch's default (foreach on CPU).
-        fused = self.optim_cfg.get("fused")
-        if fused is None:
-            fused = self.device.type == "cuda"
-        opt = torch.optim.Adam(groups, lr=lr, weight_decay=wd, **({"fused": True} if fused else {}))
-        schedule = self.optim_cfg.get("scheduler")
-        if schedule is None:
+        opt = instantiate(args)(groups)
+        if self.scheduler_cfg is None:
             return opt
-        if schedule != "cosine":
-            raise ConfigError(f"optim.scheduler={schedule!r} is unknown; choose null or cosine")
-        steps = self.trainer.estimated_stepping_batches
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, int(steps)))
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+        make = instantiate({**self.scheduler_cfg, "_partial_": True})
+        steps = {}
+        if "T_max" in inspect.signature(make.func).parameters and "T_max" not in make.keywords:
+            steps["T_max"] = max(1, int(self.trainer.estimated_stepping_batches))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": make(opt, **steps), "interval": "step"}}

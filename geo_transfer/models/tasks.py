@@ -1,5 +1,5 @@
 """The two regression tasks: what the head predicts, its loss and its metrics (the TensorBoard panels that
-draw them are in :mod:`geo_transfer.tensorboard`).
+draw them are in :mod:`geo_transfer.run.tensorboard`).
 
 A task turns a batch into the quantities its metrics read, for the model and for any baseline
 predictor alike, so every number in ``metrics.json`` is computed by the same code path.

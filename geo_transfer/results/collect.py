@@ -8,7 +8,7 @@ when it ends). A run with ``metrics.json`` is *completed*, one with ``failed.jso
 one holding ``NaN`` or ``Infinity`` (a diverged run recorded before runs stopped on non-finite values) as
 *non-finite*; neither gives a row, and neither is ever dropped silently. A baseline evaluation
 (``evaluate.py baseline=...``: ``backbone`` null, ``baseline`` set) is a completed run whose values fill the
-``<baseline>_<metric>`` columns. Every record is read through :mod:`geo_transfer.runs`, which writes them and
+``<baseline>_<metric>`` columns. Every record is read through :mod:`geo_transfer.run.record`, which writes them and
 documents their schema.
 """
 
@@ -26,7 +26,7 @@ import pandas as pd
 import yaml
 
 from geo_transfer.errors import DataNotFoundError
-from geo_transfer.runs import (
+from geo_transfer.run.record import (
     FAILED_FILE,
     INTERRUPTED_FILE,
     METRICS_FILE,
@@ -223,7 +223,7 @@ def metrics_row(record: RunRecord | Mapping[str, Any], run_dir: Path) -> dict[st
     """Flatten one ``metrics.json`` record into a row of the tidy table.
 
     Args:
-        record: the record, or its parsed JSON (schema in :mod:`geo_transfer.runs`; unknown keys are ignored).
+        record: the record, or its parsed JSON (schema in :mod:`geo_transfer.run.record`; unknown keys are ignored).
         run_dir: the directory the file was found in; it is stored instead of the recorded
             ``run_dir``, which may name another machine.
 
@@ -312,7 +312,7 @@ def tidy_frame(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
 
 
 def select_attempts(df: pd.DataFrame, mode: str = "replace") -> pd.DataFrame:
-    """The rows of ``df`` that count under the retry rule (``metrics.json`` ``retry_of``, :mod:`geo_transfer.sweeps`).
+    """The rows of ``df`` that count under the retry rule (``metrics.json`` ``retry_of``, :mod:`geo_transfer.run.sweeps`).
 
     Args:
         mode: ``replace`` (the authors' means): a run that did not learn is replaced by its retry with the next seed,

@@ -3,7 +3,7 @@
 ``hydra/launcher=slurm`` and ``hydra/launcher=submitit_local`` use these: a job whose directory
 holds ``metrics.json`` is not submitted (so it asks the cluster for nothing) and is reported as
 completed; every other job is submitted as by the plain submitit launchers
-(:func:`geo_transfer.sweeps.split_completed`). Hydra accepts launcher plugins only from the
+(:func:`geo_transfer.run.sweeps.split_completed`). Hydra accepts launcher plugins only from the
 ``hydra_plugins`` package, hence this module's place.
 """
 
@@ -20,7 +20,7 @@ log = logging.getLogger(__name__)
 
 class _SkipCompleted:
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        from geo_transfer.sweeps import split_completed
+        from geo_transfer.run.sweeps import split_completed
 
         pending, completed = split_completed(
             self.config, self.hydra_context.config_loader, job_overrides, initial_job_idx

@@ -1,9 +1,11 @@
-"""Checks of a composed config that run before any data is read, model built or file written.
+"""Every check and every change of a run's config, before any data is read, model built or file written:
+:func:`prepare_config`, called at the start of :func:`geo_transfer.run.training.train` and
+:func:`geo_transfer.run.training.evaluate`, and the checks it runs.
 
-:func:`check_config` is called at the start of :func:`geo_transfer.training.train` and
-:func:`geo_transfer.training.evaluate`. Each check stops a run that could not give a right result
-with a :class:`~geo_transfer.errors.ConfigError` (or :class:`~geo_transfer.errors.DataError` for a
-directory that cannot be written) naming the key, its value and what is expected.
+Each check stops a run that could not give a right result with a :class:`~geo_transfer.errors.ConfigError` (or
+:class:`~geo_transfer.errors.DataError` for a directory that cannot be written) naming the key, its value and what
+is expected. The one value computed later is the budget's number of epochs, which needs the size of the training
+set (:func:`geo_transfer.run.budget.apply_budget`); every ``budget.*`` value it reads is checked here.
 """
 
 from __future__ import annotations
@@ -12,13 +14,16 @@ import difflib
 import inspect
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from geo_transfer.errors import ConfigError, DataError, GeoTransferError
+from geo_transfer.run.budget import check_budget
 
 #: Ranges that the data module draws from and the task normalizes by: they must agree, or targets are
 #: scaled by one and metrics by the other. The task's key is the one to set; the data configs follow it.
@@ -29,11 +34,130 @@ SHARED_RANGES = ("max_angle_deg", "max_shift_px")
 #: (``data.scene``: the planar-scene settings of ``data=sample task=fmatrix``).
 OPEN_KEYS = ("callbacks", "logger", "data.scene", "hydra")
 
-#: ``+budget.*``: the training-budget block of the experiment configs (geo_transfer.budget.apply_budget).
+#: ``+budget.*``: the training-budget block of the experiment configs (geo_transfer.run.budget.apply_budget).
 BUDGET_KEYS = ("mode", "study", "tables", "stopping", "epochs", "val_every_n_epochs", "patience_epochs", "size_axis",
                "min_share", "min_share_by_backbone", "max_factor", "not_learning")
 
+#: Keys of ``optim`` that the module reads itself rather than passing them to the optimizer class
+#: (:meth:`geo_transfer.models.module.GeoTransferModule.configure_optimizers`).
+MODULE_OPTIM_KEYS = ("backbone_lr", "fused")
+
 _CONF_DATA = Path(__file__).resolve().parents[1] / "conf" / "data"
+
+
+STAGES = ("fit", "test")
+
+
+@dataclass
+class PreparedRun:
+    """A run's config after :func:`prepare_config`.
+
+    Attributes:
+        cfg: the config the run uses, checked and changed (the same object as given, for ``fit``).
+        requested: ``fit``: the resolved config as requested, before the changes: what a later run in this
+            directory is compared with (:func:`geo_transfer.run.resume.prepare_run`); ``None`` for ``test``.
+        init: ``fit`` with ``init_ckpt``: that checkpoint, read once (its weights initialise the network).
+    """
+
+    cfg: DictConfig
+    requested: dict | None = None
+    init: dict | None = None
+
+
+def prepare_config(cfg: DictConfig, stage: str, overrides: Sequence[str] = ()) -> PreparedRun:
+    """Check a composed config and make every change a run makes to it, before any data is read.
+
+    ``fit`` (``train.py``): :func:`check_config` (types and ranges, added keys, shared ranges, task and data, input
+    size, fine-tuning, training length, the whole budget, writable directories), the experiment's required keys
+    (:func:`check_required`) and the DDP launch (:func:`check_ddp_launch`); then the
+    one change: a cross-domain run (``init_ckpt``) takes the network of its source checkpoint
+    (:func:`geo_transfer.run.stored_config.adopt_source_model`, which sets ``source``). ``cfg`` is changed in place.
+
+    ``test`` (``evaluate.py``): the model from the checkpoint and the data as the command line says
+    (:func:`geo_transfer.run.stored_config.evaluation_config`, a new config), then :func:`check_config` without
+    the training checks.
+
+    Args:
+        cfg: the composed config (``paths.output_dir`` set: the run directory).
+        stage: ``fit`` or ``test``.
+        overrides: the command-line overrides (``hydra.overrides.task``).
+
+    Raises:
+        ConfigError, DataError, CheckpointError: the first check that fails (the message names the key).
+    """
+    from geo_transfer.run.stored_config import adopt_source_model, evaluation_config, load_checkpoint
+
+    if stage not in STAGES:
+        raise ValueError(f"stage={stage!r}; expected one of {', '.join(STAGES)}")
+    if stage == "test":
+        cfg = evaluation_config(cfg, list(overrides))
+        check_config(cfg, overrides, training=False)
+        return PreparedRun(cfg)
+    check_config(cfg, overrides)
+    check_required(cfg)
+    check_ddp_launch(cfg.trainer)
+    requested = OmegaConf.to_container(cfg, resolve=True)
+    init = load_checkpoint(cfg.init_ckpt, key="init_ckpt") if cfg.get("init_ckpt") else None
+    if init is not None:  # cross-domain: the source run's network, so also its input normalization
+        from geo_transfer.run.stored_config import CONFIG_KEY
+
+        adopt_source_model(cfg, init[CONFIG_KEY])
+    return PreparedRun(cfg, requested, init)
+
+
+def check_required(cfg: DictConfig) -> None:
+    """Stop a run that lacks a value its experiment needs (the keys listed in ``cfg.required``).
+
+    Raises:
+        ConfigError: a listed key is missing, null or empty; the message says how to give it.
+    """
+    for key in cfg.get("required") or []:
+        if OmegaConf.select(cfg, key, default=None) in (None, ""):
+            raise ConfigError(f"{key} is required by this experiment: add {key}=... to the command line")
+
+
+def check_ddp_launch(
+    trainer_cfg: Mapping[str, Any], multirun: bool | None = None, env: Mapping[str, str] | None = None
+) -> None:
+    """Refuse a multi-process run that Lightning would start by re-running the command line.
+
+    With ``strategy=ddp`` and no cluster manager, Lightning starts ranks 1.. by running the same
+    command again; inside a ``-m`` sweep each rank would then run the whole sweep. SLURM (one task
+    per GPU: ``hydra/launcher=slurm``) and ``torchrun`` start the ranks themselves, and
+    ``strategy=ddp_spawn`` starts them from inside the job, so those are fine.
+
+    Args:
+        trainer_cfg: the ``trainer`` config (``strategy``, ``devices``, ``num_nodes``).
+        multirun: whether this job is part of a ``-m`` sweep (``None``: ask Hydra).
+        env: the environment (``None``: ``os.environ``).
+
+    Raises:
+        ConfigError: a local multirun job with a re-launching DDP strategy and several devices.
+    """
+    if multirun is None:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        multirun = HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+    env = os.environ if env is None else env
+    strategy = str(trainer_cfg.get("strategy", "auto"))
+    devices = trainer_cfg.get("devices", 1)
+    if isinstance(devices, (list, tuple)) or OmegaConf.is_list(devices):
+        several = len(devices) > 1
+    else:
+        several = str(devices) in ("auto", "-1") or int(devices) > 1
+    several = several or int(trainer_cfg.get("num_nodes", 1)) > 1
+    # "auto" picks ddp for several devices; spawn, fork and notebook variants start ranks in-process
+    relaunches = strategy == "auto" or (
+        strategy.startswith("ddp") and not any(s in strategy for s in ("spawn", "fork", "notebook"))
+    )
+    managed = int(env.get("SLURM_NTASKS", "1")) > 1 or "TORCHELASTIC_RUN_ID" in env
+    if multirun and several and relaunches and not managed:
+        raise ConfigError(
+            f"trainer.strategy={strategy} with trainer.devices={devices} inside a local -m sweep: Lightning would "
+            "re-run the whole sweep in every rank. Use hydra/launcher=slurm (tasks_per_node = trainer.devices), "
+            "or trainer.strategy=ddp_spawn for a local sweep, or run the job on its own without -m."
+        )
 
 
 def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bool = True) -> None:
@@ -43,17 +167,20 @@ def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bo
         cfg: the composed run config.
         overrides: the command-line overrides (``hydra.overrides.task``); ``+key=value`` ones are
             checked against the keys that something reads.
-        training: also check what only training uses (the training length).
+        training: also check what only training uses (the training length, the budget).
 
     Raises:
-        ConfigError: a value of the wrong type or out of range (:mod:`geo_transfer.schema`), a range that
+        ConfigError: a value of the wrong type or out of range (:mod:`geo_transfer.run.schema`), a range that
             data and task disagree on, an added key that nothing reads, a data set that does not provide the
-            task's pairs, a crop size that is not the backbone's input size, or a training length of zero.
+            task's pairs, a crop size that is not the backbone's input size, a training length of zero, or a
+            budget value :func:`geo_transfer.run.budget.check_budget` refuses.
         DataError: the run or cache directory cannot be written.
         GeoTransferError: one that a config resolver raised (``${backbone_spec:...}`` of an unknown backbone).
     """
     check_resolvers(cfg)
     check_numbers(cfg, overrides)
+    if training:
+        check_budget(cfg)
     check_added_keys(cfg, overrides)
     check_ranges(cfg)
     check_task_data(cfg)
@@ -110,6 +237,11 @@ def check_added_keys(cfg: DictConfig, overrides: Sequence[str]) -> None:
             known = _init_params(cfg.data.get("_target_"))
         elif parts[0] == "budget" and len(parts) == 2:
             known = set(BUDGET_KEYS)
+        elif parts[0] in ("optim", "scheduler") and len(parts) == 2 and cfg.get(parts[0]) is not None:
+            # the class's arguments (the module passes the parameters or the optimizer), and the module's own keys
+            known = _init_params(cfg[parts[0]].get("_target_"))
+            if known is not None:
+                known = (known - {"params", "optimizer"}) | (set(MODULE_OPTIM_KEYS) if parts[0] == "optim" else set())
         else:
             known = set()
         if known is None or parts[-1] in known:
@@ -144,10 +276,10 @@ def _init_params(target: str | None) -> set[str] | None:
 
 
 def check_numbers(cfg: DictConfig, overrides: Sequence[str] = ()) -> None:
-    """Every value of the type and in the range its key's entry in :data:`geo_transfer.schema.SCHEMA` gives (the
+    """Every value of the type and in the range its key's entry in :data:`geo_transfer.run.schema.SCHEMA` gives (the
     keys the command line sets first, so the message names them), and ``data.split`` one of the ``data.n_splits``
     disjoint subsets."""
-    from geo_transfer.schema import check_types
+    from geo_transfer.run.schema import check_types
 
     check_types(cfg, first=[str(o).lstrip("+~").split("=", 1)[0] for o in overrides])
     data = cfg.get("data") or {}

@@ -1,4 +1,4 @@
-"""The authors' stopping rule (``budget.stopping=authors``, :mod:`geo_transfer.budget`) and the callback that applies it.
+"""The authors' stopping rule (``budget.stopping=authors``, :mod:`geo_transfer.run.budget`) and the callback that applies it.
 
 Pure functions of a val-loss history, written as the authors' ``utils.py`` writes them (``not_decreasing``,
 ``ready_to_break``, ``not_learning``), and :class:`StoppingRule`, the epoch loop of their ``train_model``; the

@@ -10,7 +10,7 @@ run leaves ``failed.json``) naming the stage, the optimizer step and the value, 
 - the validation or test loss is (checked at the end of the stage, before its checkpoints are written).
 
 Learning rates and loss weights outside the ranges a run can train with are refused before anything starts
-(:mod:`geo_transfer.schema`).
+(:mod:`geo_transfer.run.schema`).
 """
 
 from __future__ import annotations

@@ -3,9 +3,11 @@ Hydra wrappers around :func:`train` and :func:`evaluate`, which tests call direc
 
 A run directory is complete when it holds ``metrics.json``; that file is written last, atomically.
 A run that raises leaves ``failed.json`` (exception, traceback, config) instead, one stopped by a signal
-``interrupted.json`` (:mod:`geo_transfer.preemption`). The records, their schema, the run directory's layout and
-its lock are :mod:`geo_transfer.runs`; every training run also stops on a non-finite value
-(:mod:`geo_transfer.finite`).
+``interrupted.json`` (:mod:`geo_transfer.run.preemption`). The records and their schema are
+:mod:`geo_transfer.run.record`, the run directory's lock :mod:`geo_transfer.run.lock`, the skip/resume plan
+:mod:`geo_transfer.run.resume`; every check and change of the config is made before any data is read
+(:func:`geo_transfer.run.prepare.prepare_config`), and every training run also stops on a non-finite value
+(:mod:`geo_transfer.run.finite`).
 """
 
 from __future__ import annotations
@@ -20,25 +22,22 @@ from typing import Any
 import lightning as L
 import numpy as np
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
-from geo_transfer import budget, runs, sweeps, validate
 from geo_transfer.baselines import baseline_names, score_baselines
-from geo_transfer.checkpoints import (
-    CONFIG_KEY,
-    REQUESTED_KEY,
-    AtomicCheckpointIO,
-    RestoreCheckpointPaths,
-    load_checkpoint,
-)
 from geo_transfer.data.check import check_run_data
-from geo_transfer.errors import ConfigError, GeoTransferError
-from geo_transfer.finite import StopOnNonFinite
+from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import weights_record
 from geo_transfer.models.module import GeoTransferModule
-from geo_transfer.preemption import RunInterrupted, StopOnSignal, cluster_plugins
-from geo_transfer.runs import FailureRecord, RunRecord
-from geo_transfer.tensorboard import ValPanels
+from geo_transfer.run import budget, resume, sweeps
+from geo_transfer.run.checkpoints import AtomicCheckpointIO, RestoreCheckpointPaths
+from geo_transfer.run.finite import StopOnNonFinite
+from geo_transfer.run.lock import RunLock, is_global_zero
+from geo_transfer.run.preemption import RunInterrupted, StopOnSignal, cluster_plugins
+from geo_transfer.run.prepare import prepare_config
+from geo_transfer.run.record import FAILED_FILE, METRICS_FILE, FailureRecord, RunRecord
+from geo_transfer.run.stored_config import ConfigInCheckpoint, load_checkpoint
+from geo_transfer.run.tensorboard import ValPanels
 
 log = logging.getLogger(__name__)
 
@@ -58,21 +57,8 @@ def build_module(cfg: DictConfig, pretrained: bool | None = None) -> GeoTransfer
         panel_pairs=cfg.get("panel_pairs", 4),
         compile=bool(cfg.get("model", {}).get("compile", False)),
         lora=OmegaConf.to_container(cfg.lora, resolve=True) if cfg.get("lora") is not None else None,
+        scheduler=OmegaConf.to_container(cfg.scheduler, resolve=True) if cfg.get("scheduler") is not None else None,
     )
-
-
-class ConfigInCheckpoint(L.Callback):
-    """Store the resolved run config in every checkpoint, so :func:`evaluate` rebuilds exactly this model,
-    and the config as requested (before the run adapted it), which a resume is checked against."""
-
-    def __init__(self, cfg: DictConfig, requested: dict | None = None) -> None:
-        self.config = OmegaConf.to_container(cfg, resolve=True)
-        self.requested = requested
-
-    def on_save_checkpoint(self, trainer, pl_module, checkpoint: dict) -> None:
-        checkpoint[CONFIG_KEY] = self.config
-        if self.requested is not None:
-            checkpoint[REQUESTED_KEY] = self.requested
 
 
 def _instantiate_all(group: DictConfig | None) -> list:
@@ -130,17 +116,19 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     """Train, test the best checkpoint, score the baselines and write ``metrics.json``.
 
     Returns the ``metrics.json`` content. On error, writes ``failed.json`` and re-raises; on a stop signal,
-    writes ``last.ckpt`` and ``interrupted.json`` and raises :class:`~geo_transfer.preemption.RunInterrupted`
+    writes ``last.ckpt`` and ``interrupted.json`` and raises :class:`~geo_transfer.run.preemption.RunInterrupted`
     (exit status 128 + the signal). A run whose directory already holds ``metrics.json`` returns it without
     training (``force=true`` re-runs); with ``resume=true`` an interrupted run continues from its
-    ``last.ckpt`` (see :func:`geo_transfer.runs.prepare_run`). Another live process in the directory is refused
-    (:class:`~geo_transfer.runs.RunLock`). Only rank 0 writes files.
+    ``last.ckpt`` (see :func:`geo_transfer.run.resume.prepare_run`). Another live process in the directory is refused
+    (:class:`~geo_transfer.run.lock.RunLock`). Only rank 0 writes files. The config is checked and changed before any
+    data is read (:func:`~geo_transfer.run.prepare.prepare_config`); only the budget's epochs wait for the size of the
+    training set.
     """
     out = Path(cfg.paths.output_dir)
     ckpt_dir = Path(OmegaConf.select(cfg, "callbacks.checkpoint.dirpath", default=None) or out / "checkpoints")
     pristine = cfg.copy()  # a retry (sweeps.retry_not_learning) starts from the config as given, not as adapted
     # One process at a time in a run directory; a stop signal saves last.ckpt and leaves interrupted.json.
-    with runs.RunLock(out), StopOnSignal(out, ckpt_dir / runs.LAST_CKPT) as stop:
+    with RunLock(out), StopOnSignal(out, ckpt_dir / resume.LAST_CKPT) as stop:
         metrics = _train_locked(cfg, out, ckpt_dir, stop)
     # after the lock is released: a retry trains in a directory of its own (sweeps.retry_dir)
     return sweeps.retry_not_learning(pristine, out, metrics, train)
@@ -148,22 +136,22 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
 def _train_locked(cfg: DictConfig, out: Path, ckpt_dir: Path, stop: StopOnSignal) -> dict[str, Any]:
     try:
-        validate.check_config(cfg, _overrides())
-    except GeoTransferError as e:
-        if not (out / runs.METRICS_FILE).exists():
+        prepared = prepare_config(cfg, "fit", _overrides())
+    except Exception as e:
+        if not (out / METRICS_FILE).exists():
             _record_failure(out, cfg, e)
         raise
-    requested = OmegaConf.to_container(cfg, resolve=True)  # before the run adapts it (budget, init_ckpt)
-    plan = runs.prepare_run(out, ckpt_dir, force=bool(cfg.get("force")), resume=bool(cfg.get("resume")),
-                            config=requested)
+    requested = prepared.requested  # before the run adapted it (init_ckpt; the budget's epochs)
+    plan = resume.prepare_run(out, ckpt_dir, force=bool(cfg.get("force")), resume=bool(cfg.get("resume")),
+                              config=requested)
     if plan.metrics is not None:
         log.info("%s already holds metrics.json: skipped (force=true re-runs it)", out)
         return plan.metrics
     log.info("run %s: pid %d on %s%s", out, os.getpid(), os.uname().nodename,
              f", resuming from {plan.resume_from}" if plan.resume_from else "")
-    runs.start_attempt(out)  # failed.json, interrupted.json of an earlier attempt of this run
+    resume.start_attempt(out)  # failed.json, interrupted.json of an earlier attempt of this run
     try:
-        return _train(cfg, out, plan.resume_from, requested, guards=[stop, *run_guards()])
+        return _train(cfg, out, plan.resume_from, requested, guards=[stop, *run_guards()], init=prepared.init)
     except (KeyboardInterrupt, SystemExit) as e:
         # Not a failure: stopped by a signal (RunInterrupted, which wrote interrupted.json), or by submitit after
         # requeueing a job. No failed.json: the results list the job as interrupted until it resumes.
@@ -177,13 +165,13 @@ def _train_locked(cfg: DictConfig, out: Path, ckpt_dir: Path, stop: StopOnSignal
 
 def _record_failure(out: Path, cfg: DictConfig, e: BaseException) -> None:
     """Write ``failed.json`` (rank 0; nothing when the directory cannot be written)."""
-    if not runs.is_global_zero():
+    if not is_global_zero():
         return
     try:
         FailureRecord(exception=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(), overrides=_overrides(),
                       config=OmegaConf.to_container(cfg, resolve=False)).write(out)
     except OSError as err:
-        log.warning("cannot write %s: %s", out / runs.FAILED_FILE, err)
+        log.warning("cannot write %s: %s", out / FAILED_FILE, err)
 
 
 def run_guards() -> list[L.Callback]:
@@ -193,15 +181,10 @@ def run_guards() -> list[L.Callback]:
 
 
 def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requested: dict | None = None,
-           guards: list[L.Callback] = ()) -> dict[str, Any]:
+           guards: list[L.Callback] = (), init: dict | None = None) -> dict[str, Any]:
     t0 = time.time()
-    sweeps.check_required(cfg)
-    sweeps.check_ddp_launch(cfg.trainer)
     L.seed_everything(cfg.seed, workers=True)
-    init = load_checkpoint(cfg.init_ckpt, key="init_ckpt") if cfg.get("init_ckpt") else None
-    if init is not None:  # cross-domain: the source run's network, so also its input normalization
-        source = runs.adopt_source_model(cfg, init[CONFIG_KEY])
-    # Build (and so validate) data and model before anything is written or trained.
+    # Build data and model before anything is written or trained.
     dm = instantiate(cfg.data)
     dm.prepare_data()
     check_run_data(dm)  # the files this run reads, before any cache is built
@@ -211,7 +194,7 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
     model = build_module(cfg, pretrained=False if init is not None else None)
     if init is not None:  # the source run's weights, without its optimizer state
         model.load_state_dict(init["state_dict"])
-        log.info("initialised from %s (trained on %s)", cfg.init_ckpt, source)
+        log.info("initialised from %s (trained on %s)", cfg.init_ckpt, cfg.source)
     counts = model.param_counts()
     log.info("parameters: backbone %s, trainable %s, total %s", f"{counts['backbone']:,}",
              f"{counts['trainable']:,}", f"{counts['total']:,}")
@@ -310,7 +293,7 @@ def _test_checkpoint(cfg: DictConfig, trainer: L.Trainer) -> str | None:
 
 def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
     resolved = OmegaConf.to_container(cfg, resolve=True)
-    keep = {k: resolved[k] for k in ("backbone", "encoder", "task", "optim", "seed", "finetune", "lora") if k in resolved}
+    keep = {k: resolved[k] for k in ("backbone", "encoder", "task", "optim", "scheduler", "seed", "finetune", "lora") if k in resolved}
     keep["data"] = {k: v for k, v in resolved["data"].items() if k not in ("mean", "std")}
     flat = {}
 
@@ -325,76 +308,16 @@ def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
     return flat
 
 
-def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
-    """The config to evaluate: the model from the checkpoint, data from the checkpoint with the command
-    line's data overrides on top.
-
-    The model is :func:`geo_transfer.runs.model_config` with ``use="evaluate"`` (``backbone``, ``encoder``,
-    ``task``, ``finetune``, ``optim`` and ``seed`` from the checkpoint), so the network is exactly the
-    trained one. ``data`` is the checkpoint's, unless the command line picks
-    another data config (``data=kitti``: that config as composed); overrides of single data keys
-    (``data.n=...``, ``data.num_workers=0``) apply on top of the checkpoint's data settings.
-    ``protocol`` and ``test.passes`` are the checkpoint's unless the command line names them, so a plain
-    ``evaluate.py ckpt_path=...`` tests the way the run did. Everything else (paths, trainer, test) comes
-    from ``cfg``.
-
-    Raises:
-        ConfigError: an override of the model (``task.max_angle_deg=45``, ``backbone=...``) that the
-            checkpoint's value would silently overrule.
-    """
-    if not cfg.get("ckpt_path"):
-        return cfg
-    trained = OmegaConf.create(load_checkpoint(cfg.ckpt_path)[CONFIG_KEY])
-    out = runs.model_config(trained, cfg.copy(), "evaluate")
-    keys = [o.lstrip("+").split("=")[0] for o in overrides]
-    _check_model_overrides(cfg, out, keys)
-    with open_dict(out):
-        if "protocol" not in keys and "protocol" in trained:
-            # the checkpoint's protocol decides how it is tested (test.passes), unless the command line says
-            out.protocol = trained.protocol
-            for key in ("passes",):
-                if f"test.{key}" not in keys and key in trained.get("test", {}):
-                    out.test[key] = trained.test[key]
-        if "data" not in keys:
-            out.data = trained.data
-            for key in keys:
-                if key.startswith("~data."):
-                    parent, _, leaf = key[1:].rpartition(".")
-                    node = OmegaConf.select(out, parent)
-                    if OmegaConf.is_dict(node) and leaf in node:
-                        del node[leaf]
-                elif key.startswith("data."):
-                    OmegaConf.update(out, key, OmegaConf.select(cfg, key), merge=False, force_add=True)
-    return out
-
-
-def _check_model_overrides(cfg: DictConfig, out: DictConfig, keys: list[str]) -> None:
-    """Refuse a command-line override of a key that :func:`evaluation_config` takes from the checkpoint, where
-    the checkpoint's value differs (an equal value, e.g. ``task=fmatrix`` for an F checkpoint, is harmless)."""
-    taken = runs.FROM_STORED["evaluate"]
-    for key in keys:
-        if key.startswith("~") or not any(key == k or key.startswith(f"{k}.") for k in taken):
-            continue
-        # a group choice (``backbone=tiny_vit``, ``task=fmatrix``) is compared by the name it selects
-        path = f"{key}.name" if OmegaConf.is_dict(OmegaConf.select(cfg, key)) else key
-        given, stored = OmegaConf.select(cfg, path, default=None), OmegaConf.select(out, path, default=None)
-        if given != stored:
-            raise ConfigError(
-                f"{path}={given} cannot apply: evaluating ckpt_path={cfg.ckpt_path} rebuilds the trained model, "
-                f"whose {path} is {stored} ({', '.join(taken)} come from the checkpoint); drop {key}")
-
-
 def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, Any]:
     """Evaluate a checkpoint (``ckpt_path``) or a baseline (``baseline=...``) and write ``metrics.json``."""
     overrides = _overrides() if overrides is None else overrides
     out = Path(cfg.paths.output_dir)
-    with runs.RunLock(out), StopOnSignal(out):
+    with RunLock(out), StopOnSignal(out):
         return _evaluate(cfg, overrides, out)
 
 
 def _evaluate(cfg: DictConfig, overrides: list[str], out: Path) -> dict[str, Any]:
-    cfg = evaluation_config(cfg, overrides)
-    validate.check_config(cfg, overrides, training=False)
+    cfg = prepare_config(cfg, "test", overrides).cfg
     L.seed_everything(cfg.seed, workers=True)
     dm = instantiate(cfg.data)
     dm.prepare_data()

@@ -1,6 +1,6 @@
 """TensorBoard image panels: validation pairs with the true and the predicted geometry drawn on them.
 
-:class:`ValPanels` is a Lightning callback (added by :func:`geo_transfer.training.train`): on the first
+:class:`ValPanels` is a Lightning callback (added by :func:`geo_transfer.run.training.train`): on the first
 validation batch it draws ``GeoTransferModule.panel_pairs`` pairs with the panel of the module's task and logs
 the image to the run's TensorBoard logger. Drawing lives here, beside the logger, so that the network code in
 ``models/`` does not depend on image conversion in ``data/``.

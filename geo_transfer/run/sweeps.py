@@ -1,10 +1,11 @@
-"""Running studies as sweeps: the launch checks, and leaving completed jobs out.
+"""Running studies as sweeps: the authors' retry of runs that did not learn, and leaving completed jobs out (the launch
+checks of a sweep job are :mod:`geo_transfer.run.prepare`).
 
 An experiment sweep (``python train.py -m experiment=kitti_grid``) puts every job in
-``<log_dir>/multiruns/<experiment>/<run name>``, where the run name (:func:`geo_transfer.runs.run_name`)
+``<log_dir>/multiruns/<experiment>/<run name>``, where the run name (:func:`geo_transfer.run.naming.run_name`)
 depends on the job's overrides only; any other ``-m`` sweep goes to ``<log_dir>/<task>/multiruns/<sweep>/<run name>``
-(:func:`geo_transfer.runs.sweep_dir_name`). Running the same sweep again therefore finds the same directories,
-and :func:`geo_transfer.runs.prepare_run` decides for each job whether it is skipped (``metrics.json``), resumed
+(:func:`geo_transfer.run.naming.sweep_dir_name`). Running the same sweep again therefore finds the same directories,
+and :func:`geo_transfer.run.resume.prepare_run` decides for each job whether it is skipped (``metrics.json``), resumed
 (``checkpoints/last.ckpt``) or trained from scratch; :func:`split_completed` lets the submitit launchers leave the
 completed jobs out of a submission.
 
@@ -12,7 +13,7 @@ Resuming gives the same final metrics as an uninterrupted run (on CPU; GPU kerne
 deterministic) because the training order and augmentation are pure functions of
 ``(seed, epoch, item)`` and the loader's position is stored in every checkpoint
 (:class:`geo_transfer.data.base.TrainLoader`), and because checkpoints are written atomically
-(:class:`geo_transfer.checkpoints.AtomicCheckpointIO`), so a job killed while saving still leaves its previous
+(:class:`geo_transfer.run.checkpoints.AtomicCheckpointIO`), so a job killed while saving still leaves its previous
 ``last.ckpt``.
 
 The authors' retry rule (``retry.not_learning``, on under ``protocol=authors``): a job whose run met the authors'
@@ -23,81 +24,21 @@ records ``retry_of``, so ``python -m geo_transfer.results --retries replace`` ca
 attempts replaced (the authors' means) and ``--retries first`` without the retries (docs/protocol.md says what that
 does to a mean). A sweep run again skips every completed attempt and goes on where the chain stopped.
 
-``python -m geo_transfer.sweeps plan experiment=<grid>`` sizes a sweep before it is submitted (:mod:`geo_transfer.plan`).
+``python -m geo_transfer.run.sweeps plan experiment=<grid>`` sizes a sweep before it is submitted (:mod:`geo_transfer.run.plan`).
 """
 
 from __future__ import annotations
 
 import logging
-import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, open_dict, read_write
 
-from geo_transfer.errors import ConfigError
-from geo_transfer.runs import completed_record
+from geo_transfer.run.record import completed_record
 
 log = logging.getLogger(__name__)
-
-# --- launching -------------------------------------------------------------------------------
-
-
-def check_required(cfg: DictConfig) -> None:
-    """Stop a run that lacks a value its experiment needs (the keys listed in ``cfg.required``).
-
-    Raises:
-        ConfigError: a listed key is missing, null or empty; the message says how to give it.
-    """
-    for key in cfg.get("required") or []:
-        if OmegaConf.select(cfg, key, default=None) in (None, ""):
-            raise ConfigError(f"{key} is required by this experiment: add {key}=... to the command line")
-
-
-def check_ddp_launch(
-    trainer_cfg: Mapping[str, Any], multirun: bool | None = None, env: Mapping[str, str] | None = None
-) -> None:
-    """Refuse a multi-process run that Lightning would start by re-running the command line.
-
-    With ``strategy=ddp`` and no cluster manager, Lightning starts ranks 1.. by running the same
-    command again; inside a ``-m`` sweep each rank would then run the whole sweep. SLURM (one task
-    per GPU: ``hydra/launcher=slurm``) and ``torchrun`` start the ranks themselves, and
-    ``strategy=ddp_spawn`` starts them from inside the job, so those are fine.
-
-    Args:
-        trainer_cfg: the ``trainer`` config (``strategy``, ``devices``, ``num_nodes``).
-        multirun: whether this job is part of a ``-m`` sweep (``None``: ask Hydra).
-        env: the environment (``None``: ``os.environ``).
-
-    Raises:
-        ConfigError: a local multirun job with a re-launching DDP strategy and several devices.
-    """
-    if multirun is None:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-
-        multirun = HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
-    env = os.environ if env is None else env
-    strategy = str(trainer_cfg.get("strategy", "auto"))
-    devices = trainer_cfg.get("devices", 1)
-    if isinstance(devices, (list, tuple)) or OmegaConf.is_list(devices):
-        several = len(devices) > 1
-    else:
-        several = str(devices) in ("auto", "-1") or int(devices) > 1
-    several = several or int(trainer_cfg.get("num_nodes", 1)) > 1
-    # "auto" picks ddp for several devices; spawn, fork and notebook variants start ranks in-process
-    relaunches = strategy == "auto" or (
-        strategy.startswith("ddp") and not any(s in strategy for s in ("spawn", "fork", "notebook"))
-    )
-    managed = int(env.get("SLURM_NTASKS", "1")) > 1 or "TORCHELASTIC_RUN_ID" in env
-    if multirun and several and relaunches and not managed:
-        raise ConfigError(
-            f"trainer.strategy={strategy} with trainer.devices={devices} inside a local -m sweep: Lightning would "
-            "re-run the whole sweep in every rank. Use hydra/launcher=slurm (tasks_per_node = trainer.devices), "
-            "or trainer.strategy=ddp_spawn for a local sweep, or run the job on its own without -m."
-        )
-
 
 # --- the authors' retry of runs that did not learn -------------------------------------------------------------
 
@@ -147,11 +88,11 @@ def split_completed(
     """Which jobs of a sweep batch still have to run, decided in the launching process.
 
     A job whose directory already holds a readable ``metrics.json`` (and that is not run with
-    ``force=true``) is completed (:func:`geo_transfer.runs.completed_record`): launchers that call this (``hydra/launcher=slurm``,
+    ``force=true``) is completed (:func:`geo_transfer.run.record.completed_record`): launchers that call this (``hydra/launcher=slurm``,
     ``submitit_local``) do not submit it, so it costs no cluster time. The job directory is
     ``hydra.sweep.dir / hydra.sweep.subdir`` of the job's composed config. When the subdir depends
     on the job's number (``${hydra.job.num}``), numbers shift once jobs are left out, so nothing is
-    left out: every job is submitted and skips itself (:func:`geo_transfer.runs.prepare_run`).
+    left out: every job is submitted and skips itself (:func:`geo_transfer.run.resume.prepare_run`).
 
     Args:
         config: the sweep's config (the launcher's ``self.config``, with its ``hydra`` node).
@@ -187,7 +128,7 @@ def split_completed(
     return pending, completed
 
 
-if __name__ == "__main__":  # python -m geo_transfer.sweeps plan experiment=<grid>: see geo_transfer/plan.py
-    from geo_transfer.plan import main
+if __name__ == "__main__":  # python -m geo_transfer.run.sweeps plan experiment=<grid>: see geo_transfer/plan.py
+    from geo_transfer.run.plan import main
 
     raise SystemExit(main())

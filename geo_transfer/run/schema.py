@@ -2,9 +2,10 @@
 
 :func:`check_types` walks a composed, resolved config and refuses a value of the wrong type or out of its range
 with one :class:`~geo_transfer.errors.ConfigError`: ``data.batch_size='abc': expected a positive integer``. It is
-the first check of :func:`geo_transfer.validate.check_config`, so no data module, model or trainer ever sees such a
+the first check of :func:`geo_transfer.run.prepare.check_config`, so no data module, model or trainer ever sees such a
 value. A test composes every option of every config group and fails on a key without an entry here, so a new key
 cannot be added without its type.
+The module is over 400 lines because the table is one concern: every key of every config group, in one place.
 
 Adding a key is one line in :data:`SCHEMA`, e.g.::
 
@@ -198,11 +199,14 @@ SCHEMA: dict[str, Type] = {
     "source": nullable(text()),
     "panel_pairs": COUNT,
     "model.compile": boolean(),
+    "optim._target_": text(),
+    "optim._partial_": boolean(),
     "optim.lr": LEARNING_RATE,
     "optim.backbone_lr": nullable(LEARNING_RATE, " (null: optim.lr)"),
     "optim.weight_decay": number(min=0, max=1),
-    "optim.scheduler": nullable(choice("cosine")),
     "optim.fused": nullable(boolean()),
+    "scheduler._target_": text(),
+    "scheduler._partial_": boolean(),
     "test.ckpt": choice("best", "last"),
     "test.baselines": boolean(),
     "test.baseline_names": nullable(NAMES),
@@ -392,7 +396,7 @@ def walk(cfg: DictConfig | Mapping[str, Any], schema: Mapping[str, Type] = SCHEM
     """``(key, value, type or None)`` of every value of a config, resolved, depth first; a key whose type is a
     mapping, or whose value is a mapping with an entry that takes it, is not descended into. A value whose
     interpolation cannot be resolved here (``${hydra:...}`` outside a Hydra run) is left out: resolving is
-    :func:`geo_transfer.validate.check_resolvers`' part."""
+    :func:`geo_transfer.run.prepare.check_resolvers`' part."""
 
     def plain(v: Any) -> Any:
         return OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
@@ -427,8 +431,8 @@ def check_types(cfg: DictConfig | Mapping[str, Any], first: Sequence[str] = (),
     """Refuse the first value of ``cfg`` whose key has a type in ``schema`` that it does not fit.
 
     A key without an entry is not checked here (a test keeps the shipped configs covered; an added ``+key=value``
-    is checked by :func:`geo_transfer.validate.check_added_keys`). ``???`` (a value an experiment requires) is
-    left to :func:`geo_transfer.sweeps.check_required`.
+    is checked by :func:`geo_transfer.run.prepare.check_added_keys`). ``???`` (a value an experiment requires) is
+    left to :func:`geo_transfer.run.sweeps.check_required`.
 
     Args:
         first: keys checked before the others (the command line's overrides), so the message names the key the

@@ -11,7 +11,8 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, open_dict
 
 from geo_transfer.errors import GeoTransferError, report_user_error
-from geo_transfer.runs import METRICS_FILE, is_global_zero
+from geo_transfer.run.lock import is_global_zero
+from geo_transfer.run.record import METRICS_FILE
 
 log = logging.getLogger("geo_transfer")
 
@@ -92,11 +93,10 @@ class CheckRunDirectory(Callback):
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         self._check(config.hydra.run.dir, "hydra.run.dir")
-        from geo_transfer.runs import RunLockedError, check_unlocked, is_global_zero
+        from geo_transfer.run.lock import RunLockedError, check_unlocked
 
         try:  # before Hydra rewrites .hydra/ and appends to train.log of the run in progress there
-            if is_global_zero():  # a DDP rank started by rank 0 (Lightning's launcher) is the same run
-                check_unlocked(Path(config.hydra.run.dir))
+            check_unlocked(Path(config.hydra.run.dir))
         except RunLockedError as e:
             sys.exit(report_user_error(e))
         _keep_finished_record(Path(config.hydra.run.dir), config.hydra.output_subdir)
@@ -107,7 +107,7 @@ class CheckRunDirectory(Callback):
     @staticmethod
     def _check(path: str, key: str) -> None:
         from geo_transfer.errors import DataError
-        from geo_transfer.validate import writable_dir
+        from geo_transfer.run.prepare import writable_dir
 
         try:
             writable_dir(path, key, create=False)  # created by Hydra (its timestamp may differ by a second)

@@ -1,10 +1,7 @@
-"""Writing checkpoints atomically, and reading those written by ``train.py`` with one clear error for every way a
-file can be unusable.
+"""Checkpoint files: written atomically with a free-space check (:class:`AtomicCheckpointIO`), and the
+checkpoint callbacks' bookkeeping of a run directory that was moved or copied (:class:`RestoreCheckpointPaths`).
 
-A checkpoint carries two configs: ``geo_transfer_config``, the resolved config the network was built
-from (what :func:`geo_transfer.training.evaluate` rebuilds), and ``geo_transfer_requested_config``, the
-config as composed from the command line before the run adapted it (budget, cross-domain source), which
-resuming compares with the new command line (:func:`geo_transfer.runs.config_differences`).
+Reading a checkpoint, and the configs it stores, is :mod:`geo_transfer.run.stored_config`.
 """
 
 from __future__ import annotations
@@ -12,9 +9,7 @@ from __future__ import annotations
 import errno
 import logging
 import os
-import pickle
 import shutil
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -22,57 +17,16 @@ import lightning as L
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from geo_transfer.errors import CheckpointError, DataError
+from geo_transfer.errors import DataError
 
 log = logging.getLogger(__name__)
-
-CONFIG_KEY = "geo_transfer_config"
-REQUESTED_KEY = "geo_transfer_requested_config"
-
-
-def load_checkpoint(path: str | Path, key: str = "ckpt_path") -> dict:
-    """Load a checkpoint safely (``weights_only=True``: tensors and plain containers only).
-
-    Args:
-        path: the checkpoint file.
-        key: the config key or role that named the file, for the message (``ckpt_path``, ``init_ckpt``).
-
-    Raises:
-        CheckpointError: the file is missing, empty, truncated or otherwise unreadable, holds pickled Python
-            objects, or was not written by geo_transfer's ``train.py``. The message names the file.
-    """
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise CheckpointError(f"{key}={path}: checkpoint not found")
-    if path.stat().st_size == 0:
-        raise CheckpointError(f"{key}={path}: the checkpoint file is empty (an interrupted copy or write?)")
-    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive, whose directory is at the end
-        raise CheckpointError(f"{key}={path}: cannot be read, the file is truncated or damaged (not a complete "
-                              f"torch.save archive)")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        if "weights only" in first.lower() or "weights_only" in first.lower():
-            raise CheckpointError(
-                f"{key}={path}: refused, the file holds pickled Python objects besides tensors and plain "
-                f"containers, and geo_transfer loads only those (code inside a checkpoint could run on load); "
-                f"use a checkpoint written by train.py") from None
-        raise CheckpointError(f"{key}={path}: cannot be read as a checkpoint ({first})") from None
-    except (RuntimeError, EOFError, OSError, ValueError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"{key}={path}: cannot be read, the file is truncated or damaged ({first})") from None
-    if not isinstance(ckpt, dict) or CONFIG_KEY not in ckpt or "state_dict" not in ckpt:
-        raise CheckpointError(f"{key}={path} carries no {CONFIG_KEY!r}: it was not written by geo_transfer's train.py")
-    return ckpt
-
 
 class AtomicCheckpointIO(TorchCheckpointIO):
     """Lightning's checkpoint writer, through a temporary file beside the target and ``os.replace``.
 
     A job killed while writing ``last.ckpt`` (SIGKILL, a node failure, a SLURM time limit) then keeps
     the previous, complete file instead of a truncated one it could not resume from. A temporary file
-    that a killed process left behind is removed by :func:`geo_transfer.runs.prepare_run`.
+    that a killed process left behind is removed by :func:`geo_transfer.run.resume.prepare_run`.
 
     The temporary file is in the checkpoint's own directory, so the rename needs no copy: Lightning's own writer
     builds the whole file in memory and stages it in the system's temporary directory, so a checkpoint needed its
@@ -166,7 +120,7 @@ def missing_after_move(ckpt: dict, dirpath: str | Path) -> list[str]:
 
 class RestoreCheckpointPaths(L.Callback):
     """On resume, move the checkpoint callbacks' bookkeeping to where the run directory is now
-    (:func:`relocate_state`), before Lightning restores it; :func:`geo_transfer.runs.prepare_run` has checked
+    (:func:`relocate_state`), before Lightning restores it; :func:`geo_transfer.run.resume.prepare_run` has checked
     that the files it names are there."""
 
     def on_load_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict) -> None:

@@ -3,9 +3,10 @@
 ``budget.mode=steps`` (the project default) keeps ``trainer.max_steps``; ``budget.mode=epochs`` sets the epochs,
 the validation interval and the stopping rule from the budget of the run's study: ``budget.tables[budget.study]``,
 written once per protocol in ``conf/protocol/{authors,ours}.yaml`` (any key set directly under ``budget`` wins).
-:func:`apply_budget` sets the Trainer of a run (``geo_transfer.training``), :func:`budget_callbacks` adds the
-stopping rule (:mod:`geo_transfer.stopping`), and ``python -m geo_transfer.sweeps plan`` prints the budget of every job of a sweep before it is
-submitted (:mod:`geo_transfer.plan`).
+:func:`check_budget` checks it before any data is read (:func:`geo_transfer.run.prepare.prepare_config`),
+:func:`apply_budget` sets the Trainer of a run once the training set's size is known, :func:`budget_callbacks` adds the
+stopping rule (:mod:`geo_transfer.run.stopping`), and ``python -m geo_transfer.run.sweeps plan`` prints the budget of every job of a sweep before it is
+submitted (:mod:`geo_transfer.run.plan`).
 
 Stopping rules (``budget.stopping``):
 
@@ -13,12 +14,12 @@ Stopping rules (``budget.stopping``):
     The loop of the authors' ``train_model`` (``FMatrixRegressor.py`` and ``AffineRegressor.py``, with ``utils.py``
     ``not_decreasing``, ``ready_to_break``, ``not_learning``; ``docs/protocol.md`` cites the versions). With ``N``
     the budget's epochs and ``e`` the 0-based epoch just validated: the run may stop once a flag is raised, which
-    happens when ``e > int(N * min_share)`` and the val loss is not decreasing (:func:`geo_transfer.stopping.not_decreasing`), or when
+    happens when ``e > int(N * min_share)`` and the val loss is not decreasing (:func:`geo_transfer.run.stopping.not_decreasing`), or when
     ``e > N``; from then on it stops at the first epoch whose val loss is below each of the previous four
-    (:func:`~geo_transfer.stopping.ready_to_break`); it never runs more than ``2 N`` epochs. F runs are also stopped at
+    (:func:`~geo_transfer.run.stopping.ready_to_break`); it never runs more than ``2 N`` epochs. F runs are also stopped at
     ``e == int(N * not_learning.at_share)`` when the mean of the last ``window`` values of ``not_learning.metric``
-    is above ``threshold`` (:class:`~geo_transfer.stopping.NotLearning`): such a run is recorded as not learning, and a sweep may train it
-    again with the next seed (``retry``, :mod:`geo_transfer.sweeps`). The rule's history is part of every
+    is above ``threshold`` (:class:`~geo_transfer.run.stopping.NotLearning`): such a run is recorded as not learning, and a sweep may train it
+    again with the next seed (``retry``, :mod:`geo_transfer.run.sweeps`). The rule's history is part of every
     checkpoint, so a resumed run stops where an uninterrupted one would.
 ``early_stopping``
     Lightning's early stopping on ``callbacks.early_stopping.monitor`` with ``patience_epochs`` (ours).
@@ -61,8 +62,30 @@ def epochs_for(n_train: int | float, epochs: int | Mapping[Any, int], exact: boo
             its keys (the authors' chained conditional gives 0 epochs, "Invalid data ratio", for any other).
 
     Raises:
-        ConfigError: an empty table, a size or number of epochs that is not positive, or (``exact``) a ratio the
-            table does not list.
+        ConfigError: an empty table, a size or number of epochs that is not positive (:func:`check_epochs`), or
+            (``exact``) a ratio the table does not list.
+    """
+    table = check_epochs(epochs, exact)
+    if table is None:
+        return epochs
+    if exact:
+        found = [e for size, e in table if math.isclose(size, float(n_train), rel_tol=1e-9, abs_tol=0.0)]
+        if not found:
+            raise ConfigError(f"data.ratio={n_train} has no entry in the budget's epochs table; its ratios are "
+                              f"{', '.join(f'{s:g}' for s, _ in table)}")
+        return found[0]
+    sizes = [size for size, _ in table]
+    return table[max(0, bisect.bisect_right(sizes, n_train) - 1)][1]
+
+
+def check_epochs(epochs: int | Mapping[Any, int], exact: bool = False) -> list[tuple[int | float, int]] | None:
+    """Check a number of epochs or a ``{size: epochs}`` table (:func:`epochs_for`) without looking a size up.
+
+    Returns:
+        The table as ``[(size, epochs)]`` sorted by size, or ``None`` for one number.
+
+    Raises:
+        ConfigError: an empty table, or a size or number of epochs that is not positive.
     """
     if isinstance(epochs, Mapping):
         if not epochs:
@@ -71,17 +94,10 @@ def epochs_for(n_train: int | float, epochs: int | Mapping[Any, int], exact: boo
         for size, e in table:
             if size <= 0 or not isinstance(e, int) or isinstance(e, bool) or e < 1:
                 raise ConfigError(f"budget.epochs entry {size}: {e!r}; expected a positive size and number of epochs")
-        if exact:
-            found = [e for size, e in table if math.isclose(size, float(n_train), rel_tol=1e-9, abs_tol=0.0)]
-            if not found:
-                raise ConfigError(f"data.ratio={n_train} has no entry in the budget's epochs table; its ratios are "
-                                  f"{', '.join(f'{s:g}' for s, _ in table)}")
-            return found[0]
-        sizes = [size for size, _ in table]
-        return table[max(0, bisect.bisect_right(sizes, n_train) - 1)][1]
+        return table
     if not isinstance(epochs, int) or isinstance(epochs, bool) or epochs < 1:
         raise ConfigError(f"budget.epochs={epochs!r}; expected a positive number of epochs or a {{size: epochs}} table")
-    return epochs
+    return None
 
 
 def study_budget(cfg: DictConfig) -> dict[str, Any]:
@@ -128,21 +144,16 @@ def min_share(spec: Mapping[str, Any], backbone: str | None) -> float:
     return float(by_backbone.get(backbone, spec.get("min_share", 0.75)))
 
 
-def apply_budget(cfg: DictConfig, n_train: int) -> None:
-    """Set the Trainer's length and stopping from the run's budget (in place; nothing to do without one).
-
-    ``budget.mode``:
-        ``steps``: ``trainer.max_steps`` optimizer steps at every size, validating every
-        ``trainer.val_check_interval`` steps (the project default).
-        ``epochs``: the study's epochs for this size (:func:`epochs_for`, by ``data.ratio`` or by training pairs,
-        :func:`size_of`), validating every ``val_every_n_epochs`` epochs (at the epoch's end). With
-        ``stopping: authors`` the Trainer may run ``max_factor`` (2) times the epochs, and the rule
-        (:class:`geo_transfer.stopping.StoppingRule`) ends it; with ``early_stopping`` ``patience_epochs`` sets the patience
-        (``ceil(patience_epochs / val_every_n_epochs)`` validation rounds); ``none`` trains the whole budget.
+def check_budget(cfg: DictConfig) -> None:
+    """Check every value of the run's budget before any data is read (:func:`geo_transfer.run.prepare.prepare_config`):
+    the mode, the study, the epochs and validation tables, the size axis (and a ``data.ratio`` the table lists),
+    the stopping rule and its not-learning criterion. Only what needs the training set's size is left to
+    :func:`apply_budget`: a per-size validation interval under the authors' rule.
 
     Raises:
-        ConfigError: an unknown mode or stopping rule, or the authors' rule with validation less often than every
-            epoch (their rule counts epochs).
+        ConfigError: an unknown mode, study or stopping rule, ``budget.mode=epochs`` without epochs, a table entry
+            that is not positive, a ratio-keyed budget without ``data.ratio`` or whose table lacks it, the authors'
+            rule with validation less often than every epoch, or a not-learning criterion with unknown keys.
     """
     if not cfg.get("budget"):
         return
@@ -155,12 +166,59 @@ def apply_budget(cfg: DictConfig, n_train: int) -> None:
     if spec.get("epochs") is None:
         raise ConfigError("budget.mode=epochs needs the epochs of a study (budget.study=rigid|kitti|flyingthings, "
                           "tables in conf/protocol/) or budget.epochs=<number or {size: epochs} table>")
+    key, exact = size_of(cfg, spec, None)
+    if exact:
+        epochs_for(key, spec["epochs"], exact)  # the ratio has an entry
+    else:
+        check_epochs(spec["epochs"])
+    every = spec.get("val_every_n_epochs", 1)
+    every_table = check_epochs(every)
+    if spec.get("patience_epochs") is not None:
+        check_epochs(spec["patience_epochs"])
+    rule = spec.get("stopping", "early_stopping")
+    if rule not in STOPPING_RULES:
+        raise ConfigError(f"budget.stopping={rule!r} is unknown; choose one of {', '.join(STOPPING_RULES)}")
+    if rule == "authors" and every_table is None and every != 1:
+        raise ConfigError(f"budget.stopping=authors counts epochs and needs a validation every epoch, but "
+                          f"val_every_n_epochs is {every}; set budget.val_every_n_epochs=1")
+    if spec.get("not_learning"):
+        from geo_transfer.run.stopping import NotLearning
+
+        try:
+            NotLearning(**spec["not_learning"])
+        except TypeError:
+            raise ConfigError(f"budget not_learning={spec['not_learning']}: expected the keys metric, at_share, "
+                              f"window, threshold") from None
+
+
+def apply_budget(cfg: DictConfig, n_train: int) -> None:
+    """Set the Trainer's length and stopping from the run's budget (in place; nothing to do without one), once
+    the training set's size is known; every value was checked before any data was read (:func:`check_budget`,
+    called again here).
+
+    ``budget.mode``:
+        ``steps``: ``trainer.max_steps`` optimizer steps at every size, validating every
+        ``trainer.val_check_interval`` steps (the project default).
+        ``epochs``: the study's epochs for this size (:func:`epochs_for`, by ``data.ratio`` or by training pairs,
+        :func:`size_of`), validating every ``val_every_n_epochs`` epochs (at the epoch's end). With
+        ``stopping: authors`` the Trainer may run ``max_factor`` (2) times the epochs, and the rule
+        (:class:`geo_transfer.run.stopping.StoppingRule`) ends it; with ``early_stopping`` ``patience_epochs`` sets the patience
+        (``ceil(patience_epochs / val_every_n_epochs)`` validation rounds); ``none`` trains the whole budget.
+
+    Raises:
+        ConfigError: a budget :func:`check_budget` refuses, or the authors' rule with a per-size validation interval
+            that gives less often than every epoch at this size (their rule counts epochs).
+    """
+    check_budget(cfg)
+    if not cfg.get("budget"):
+        return
+    spec = study_budget(cfg)
+    if spec.get("mode", "steps") == "steps":
+        return
     key, exact = size_of(cfg, spec, n_train)
     n_epochs = epochs_for(key, spec["epochs"], exact)
     every = epochs_for(n_train, spec.get("val_every_n_epochs", 1))
     rule = spec.get("stopping", "early_stopping")
-    if rule not in STOPPING_RULES:
-        raise ConfigError(f"budget.stopping={rule!r} is unknown; choose one of {', '.join(STOPPING_RULES)}")
     if rule == "authors" and every != 1:
         raise ConfigError(f"budget.stopping=authors counts epochs and needs a validation every epoch, but "
                           f"val_every_n_epochs gives {every} for {n_train} pairs; set budget.val_every_n_epochs=1")
@@ -188,7 +246,7 @@ def budget_callbacks(cfg: DictConfig, n_train: int) -> list:
     if spec.get("mode", "steps") != "epochs":
         return []
     key, exact = size_of(cfg, spec, n_train)
-    from geo_transfer.stopping import BudgetMonitor, NotLearning, StoppingRule
+    from geo_transfer.run.stopping import BudgetMonitor, NotLearning, StoppingRule
 
     rule = StoppingRule(
         num_epochs=epochs_for(key, spec["epochs"], exact),

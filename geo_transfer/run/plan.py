@@ -1,8 +1,8 @@
-"""Size a sweep before submitting it: ``python -m geo_transfer.sweeps plan experiment=kitti_grid``.
+"""Size a sweep before submitting it: ``python -m geo_transfer.run.sweeps plan experiment=kitti_grid``.
 
 For every job of the experiment's grid (``hydra.sweeper.params``, with sweep overrides given on the command line
 replacing an axis, as ``-m`` does) it prints the training pairs, the global batch, the epochs and the optimizer
-steps the training budget allows (``budget``, :func:`geo_transfer.budget.epochs_for`), and the grid's total. In
+steps the training budget allows (``budget``, :func:`geo_transfer.run.budget.epochs_for`), and the grid's total. In
 ``budget.mode=epochs`` the steps are an upper bound: early stopping may end a job sooner.
 
 A ``data.ratio`` job (the KITTI grids' axis) is sized from the benchmark's sequence lengths
@@ -32,13 +32,13 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from geo_transfer.budget import epochs_for, size_of, study_budget
 from geo_transfer.errors import ConfigError, DataError, run_command
-from geo_transfer.runs import NON_IDENTIFYING, run_name
-from geo_transfer.validate import check_numbers
+from geo_transfer.run.budget import epochs_for, size_of, study_budget
+from geo_transfer.run.naming import NON_IDENTIFYING, run_name
+from geo_transfer.run.prepare import check_numbers
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
-USAGE = ("usage: python -m geo_transfer.sweeps plan experiment=<grid> [overrides ...] [--throughput pairs_per_s.json] "
+USAGE = ("usage: python -m geo_transfer.run.sweeps plan experiment=<grid> [overrides ...] [--throughput pairs_per_s.json] "
          "[--compare-protocols]")
 PROTOCOLS = ("authors", "ours")
 

@@ -6,7 +6,7 @@ On ``SIGTERM`` (what SLURM and ``kill`` send), ``SIGUSR1``, ``SIGUSR2`` (submiti
 1. finishes the optimizer step under way and writes ``checkpoints/last.ckpt`` at once; when that step is one that
    validates, the validation runs first and its own ``last.ckpt`` is the point to resume from (a checkpoint
    written before a step's validation would make Lightning skip that validation on resume);
-2. writes ``interrupted.json`` (:class:`geo_transfer.runs.InterruptedRecord`: the signal, the step, the checkpoint):
+2. writes ``interrupted.json`` (:class:`geo_transfer.run.record.InterruptedRecord`: the signal, the step, the checkpoint):
    the run is not a failure, and no ``failed.json`` is written;
 3. exits with status 128 + the signal's number (143 for ``SIGTERM``, 138 for ``SIGUSR1``, 130 for ``SIGINT``),
    so a ``run && next`` chain or a scheduler sees that the run did not finish.
@@ -20,7 +20,7 @@ Schedulers. Under submitit (``hydra/launcher=slurm``, ``submitit_local``), submi
 the checkpoint and the record are written, and its exit stands; its handler of ``SIGTERM`` only logs, and runs too.
 Lightning's own SLURM auto-requeue is turned off (:func:`cluster_plugins`): it would requeue on ``SIGUSR1`` a
 second time, beside submitit, and write ``hpc_ckpt_*.ckpt`` into the working directory, which a later run there
-would load in place of ``last.ckpt`` without the config check of :func:`geo_transfer.runs.prepare_run`; its
+would load in place of ``last.ckpt`` without the config check of :func:`geo_transfer.run.resume.prepare_run`; its
 ``SIGTERM`` flag is not used either (it stops mid-validation). Under DDP the ranks agree on the step to stop at.
 """
 
@@ -38,7 +38,8 @@ from typing import Any
 import lightning as L
 import torch
 
-from geo_transfer import runs
+from geo_transfer.run.lock import is_global_zero
+from geo_transfer.run.record import INTERRUPTED_FILE, InterruptedRecord
 
 log = logging.getLogger(__name__)
 
@@ -136,14 +137,14 @@ class StopOnSignal(L.Callback):
             checkpoint = self.last_ckpt  # outside training: the last checkpoint written is where a re-run resumes
             step = _step_of(self.last_ckpt)
         stopped = RunInterrupted(signum, step, checkpoint)
-        if runs.is_global_zero():
+        if is_global_zero():
             try:
-                runs.InterruptedRecord(signal=signal.Signals(signum).name, step=step,
+                InterruptedRecord(signal=signal.Signals(signum).name, step=step,
                                        checkpoint=str(checkpoint) if checkpoint else None,
                                        host=socket.gethostname(), pid=os.getpid(),
                                        time=time.strftime("%Y-%m-%dT%H:%M:%S")).write(self.run_dir)
             except OSError as e:
-                log.warning("cannot write %s: %s", self.run_dir / runs.INTERRUPTED_FILE, e)
+                log.warning("cannot write %s: %s", self.run_dir / INTERRUPTED_FILE, e)
         log.warning("run %s %s%s: running it again resumes from there", self.run_dir, stopped,
                     f", checkpoint {checkpoint}" if checkpoint else "")
         self._chain(signum)
