@@ -1,4 +1,4 @@
-"""Every config key has a type (geo_transfer/schema.py), every shipped config fits it, and a value of the wrong
+"""Every config key has a type (geo_transfer/run/schema.py), every shipped config fits it, and a value of the wrong
 type stops a run before any data is read, with one line naming the key."""
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def test_every_key_of_every_config_group_option_has_a_type_and_fits_it(composed)
                 for key in untyped_keys(cfg):
                     missing.setdefault(key, []).append(f"{name}: {group}={option}")
                 check_types(cfg)  # the shipped values fit their own types
-    assert not missing, ("keys without a type: add one line each to SCHEMA in geo_transfer/schema.py: "
+    assert not missing, ("keys without a type: add one line each to SCHEMA in geo_transfer/run/schema.py: "
                          + "; ".join(f"{k} ({v[0]})" for k, v in missing.items()))
 
 
@@ -90,7 +90,7 @@ def test_every_key_the_readme_sets_refuses_a_value_of_the_wrong_type(composed):
     assert {"data.n", "data.split", "optim.lr", "backbone.freeze_blocks", "backbone.img_size", "encoder.inputs",
             "trainer.max_steps", "data.subset_seed", "force", "zero_shot", "finetune"} <= set(keys)  # found them
     untyped = [key for key in keys if entry(key) is None]
-    assert not untyped, f"README keys without a type in geo_transfer/schema.py: {untyped}"
+    assert not untyped, f"README keys without a type in geo_transfer/run/schema.py: {untyped}"
     for key, (name, base) in keys.items():
         cfg = composed(name, base).copy()
         with open_dict(cfg):

@@ -17,7 +17,7 @@ test:
   ckpt: last                   # the model at the end of training (train_model: save_model, then test)
   passes: 10                   # FMatrixRegressor.test: 10 passes of random crops, averaged
 budget:
-  stopping: authors            # train_model's rule (geo_transfer/stopping.py)
+  stopping: authors            # train_model's rule (geo_transfer/run/stopping.py)
   tables:                      # per study; a grid names its study (budget.study)
     rigid:
       size_axis: n

@@ -128,7 +128,7 @@ def split_completed(
     return pending, completed
 
 
-if __name__ == "__main__":  # python -m geo_transfer.run.sweeps plan experiment=<grid>: see geo_transfer/plan.py
+if __name__ == "__main__":  # python -m geo_transfer.run.sweeps plan experiment=<grid>: see geo_transfer/run/plan.py
     from geo_transfer.run.plan import main
 
     raise SystemExit(main())
