@@ -37,7 +37,7 @@ from geo_transfer.run.budget import epochs_for, size_of, study_budget
 from geo_transfer.run.naming import NON_IDENTIFYING, run_name
 from geo_transfer.run.prepare import check_numbers
 
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 USAGE = ("usage: python -m geo_transfer.run.sweeps plan experiment=<grid> [overrides ...] [--throughput pairs_per_s.json] "
          "[--compare-protocols]")
 PROTOCOLS = ("authors", "ours")

@@ -42,7 +42,7 @@ BUDGET_KEYS = ("mode", "study", "tables", "stopping", "epochs", "val_every_n_epo
 #: (:meth:`geo_transfer.models.module.GeoTransferModule.configure_optimizers`).
 MODULE_OPTIM_KEYS = ("backbone_lr", "fused")
 
-_CONF_DATA = Path(__file__).resolve().parents[1] / "conf" / "data"
+_CONF_DATA = Path(__file__).resolve().parents[2] / "conf" / "data"
 
 
 STAGES = ("fit", "test")
