@@ -2,7 +2,7 @@
 
 Each is a ``ValueError``, so callers that catch ``ValueError`` keep working. Every command line prints any of them
 as one ``error:`` line and exits with status 2 (:func:`report_user_error`, :func:`run_command`): ``train.py`` and
-``evaluate.py`` (through the run package's command-line wrapper), ``python -m geo_transfer.results``, ``… .sweeps
+``evaluate.py`` through :mod:`geo_transfer.run.cli`, ``python -m geo_transfer.results``, ``… .run.sweeps
 plan``, ``… .data``, ``… .models.backbones`` and ``… .demo``. Everything else keeps its traceback and exits with
 status 1: that is a bug to see.
 """

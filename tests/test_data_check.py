@@ -15,7 +15,7 @@ from geo_transfer.data.commands.check import check_run_data
 from geo_transfer.data.imagenette import imagenette_official
 from geo_transfer.data.kitti import kitti_official
 from geo_transfer.errors import DataError
-from geo_transfer.training import train
+from geo_transfer.run.training import train
 
 from conftest import FAST_COMMON, compose
 

@@ -8,7 +8,7 @@ when it ends). A run with ``metrics.json`` is *completed*, one with ``failed.jso
 one holding ``NaN`` or ``Infinity`` (a diverged run recorded before runs stopped on non-finite values) as
 *non-finite*; neither gives a row, and neither is ever dropped silently. A baseline evaluation
 (``evaluate.py baseline=...``: ``backbone`` null, ``baseline`` set) is a completed run whose values fill the
-``<baseline>_<metric>`` columns. Every record is read through :mod:`geo_transfer.runs`, which writes them and
+``<baseline>_<metric>`` columns. Every record is read through :mod:`geo_transfer.run.record`, which writes them and
 documents their schema.
 """
 
@@ -26,8 +26,7 @@ import pandas as pd
 import yaml
 
 from geo_transfer.errors import DataNotFoundError
-from geo_transfer.models.tasks import higher_is_better
-from geo_transfer.runs import (
+from geo_transfer.run.record import (
     FAILED_FILE,
     INTERRUPTED_FILE,
     METRICS_FILE,
@@ -222,7 +221,7 @@ def metrics_row(record: RunRecord | Mapping[str, Any], run_dir: Path) -> dict[st
     """Flatten one ``metrics.json`` record into a row of the tidy table.
 
     Args:
-        record: the record, or its parsed JSON (schema in :mod:`geo_transfer.runs`; unknown keys are ignored).
+        record: the record, or its parsed JSON (schema in :mod:`geo_transfer.run.record`; unknown keys are ignored).
         run_dir: the directory the file was found in; it is stored instead of the recorded
             ``run_dir``, which may name another machine.
 
@@ -312,7 +311,7 @@ def tidy_frame(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
 
 
 def select_attempts(df: pd.DataFrame, mode: str = "replace") -> pd.DataFrame:
-    """The rows of ``df`` that count under the retry rule (``metrics.json`` ``retry_of``, :mod:`geo_transfer.sweeps`).
+    """The rows of ``df`` that count under the retry rule (``metrics.json`` ``retry_of``, :mod:`geo_transfer.run.sweeps`).
 
     Args:
         mode: ``replace`` (the authors' means): a run that did not learn is replaced by its retry with the next seed,
@@ -395,7 +394,10 @@ def baseline_values(
 
 def lower_is_better(metric: str) -> bool:
     """Whether a smaller value of ``metric`` is better, as the metric's class declares
-    (:func:`geo_transfer.models.tasks.higher_is_better`): true for every error metric, false for the pose AUCs."""
+    (:func:`geo_transfer.models.tasks.higher_is_better`): true for every error metric, false for the pose AUCs.
+    Imported here, not at the top: reading records must not import torch (the metric classes do)."""
+    from geo_transfer.models.tasks import higher_is_better
+
     return not higher_is_better(metric)
 
 
