@@ -21,7 +21,7 @@ import numpy as np
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf, open_dict
 
-from geo_transfer.training import train
+from geo_transfer.run.training import train
 
 from conftest import CONF_DIR, FAST_COMMON
 

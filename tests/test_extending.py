@@ -10,7 +10,7 @@ from geo_transfer.geometry.rigid import denormalize_rigid
 from geo_transfer.metrics import MeanOf
 from geo_transfer.models.tasks import RigidTask
 from geo_transfer.results.collect import lower_is_better
-from geo_transfer.training import train
+from geo_transfer.run.training import train
 
 from conftest import FAST_RIGID, compose
 
