@@ -164,7 +164,7 @@ def compose_jobs(overrides: Sequence[str], config_dir: str | os.PathLike = CONF_
     try:
         with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base="1.3"):
             first = compose(config_name="train", overrides=base, return_hydra_config=True)
-            params = OmegaConf.to_container(first.hydra.sweeper.params) or {}
+            params = OmegaConf.to_container(first.hydra.sweeper.params, resolve=True) or {}  # ${backbones:<tag>}
             jobs = []
             for job in grid_jobs(overrides, params):
                 # Composing is slow: compose once per choice of config groups (and +/~ edits), then set plain values.

@@ -23,10 +23,8 @@ import torch
 from omegaconf import OmegaConf
 from safetensors.torch import save_file
 
-from geo_transfer.models import backbones as bb
 from geo_transfer.models.backbones import (
     BACKBONES,
-    PACKAGED_WEIGHTS,
     PAPER_BACKBONES,
     Backbone,
     BackboneSpec,
@@ -34,7 +32,14 @@ from geo_transfer.models.backbones import (
     WeightsNotFoundError,
     create_backbone,
     download_weights,
+    input_size,
+    libraries,
+    spec_value,
+    weights,
+    weights_source,
 )
+from geo_transfer.models.backbones.__main__ import main
+from geo_transfer.models.backbones.packaged import PACKAGED_WEIGHTS
 
 CONF_BACKBONE = Path(__file__).resolve().parents[1] / "conf" / "backbone"
 
@@ -108,10 +113,10 @@ def clip_entry(tiny_clip_archs, monkeypatch):
 
     def add(family: str) -> str:
         name = f"test_clip_{family}"
+        # an architecture open_clip has no pretrained config for: the entry gives its normalization
         monkeypatch.setitem(BACKBONES, name, BackboneSpec(
-            library="open_clip", model_id=tiny_clip_archs[family], family=family, mean=bb.OPENAI_CLIP_MEAN,
-            std=bb.OPENAI_CLIP_STD, paper_params=None, weight_file=f"{name}.safetensors", source="test",
-            pretrained_tag="openai"))
+            library="open_clip", model_id=tiny_clip_archs[family], family=family, pretrained_tag="openai",
+            normalization=(tuple(open_clip.OPENAI_DATASET_MEAN), tuple(open_clip.OPENAI_DATASET_STD))))
         return name
 
     return add
@@ -283,7 +288,7 @@ def test_timm_weight_file_round_trip(name, tmp_path):
 
     loaded = create_backbone(name, pretrained=True, weights=path).eval()
     fresh = create_backbone(name, pretrained=False).eval()
-    from_dir = create_backbone(name, pretrained=True, weights_dir=_save(saved, tmp_path / spec.weight_file).parent)
+    from_dir = create_backbone(name, pretrained=True, weights_dir=_save(saved, tmp_path / f"{name}.safetensors").parent)
     with torch.no_grad():
         ref = saved.forward_features(x)
         if spec.family == "vit":
@@ -453,15 +458,15 @@ def test_missing_file_online_is_downloaded_then_read_through_the_loader(tmp_path
     """With the hub reachable, the library's download is saved into weights_dir and loaded from there."""
     _seed_all(9)
     hub_model = timm.create_model("test_resnet.r160_in1k").eval()
-    real_library_model = bb._library_model
+    real_library_model = libraries.library_model
     calls = []
 
     def library_model(spec, weights, img_size):
         calls.append(weights)
         return copy.deepcopy(hub_model) if weights == "hub" else real_library_model(spec, weights, img_size)
 
-    monkeypatch.setattr(bb, "_hub_reachable", lambda: True)
-    monkeypatch.setattr(bb, "_library_model", library_model)
+    monkeypatch.setattr(weights, "_hub_reachable", lambda: True)
+    monkeypatch.setattr(libraries, "library_model", library_model)
     b = create_backbone("tiny_resnet", weights_dir=tmp_path / "w").eval()
     assert calls == ["hub", tmp_path / "w" / "tiny_resnet.safetensors"]
     x = _images(2, 224)
@@ -475,7 +480,7 @@ def test_unreachable_hub_without_offline_flag(tmp_path, monkeypatch):
         port = s.getsockname()[1]
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
     monkeypatch.setenv("HF_ENDPOINT", f"http://127.0.0.1:{port}")
-    assert bb._hub_reachable() is False
+    assert weights._hub_reachable() is False
     with pytest.raises(WeightsNotFoundError, match="make weights"):
         create_backbone("tiny_resnet", weights_dir=tmp_path)
 
@@ -486,9 +491,9 @@ def test_hub_probe_sees_a_listening_endpoint(monkeypatch):
         s.listen(1)
         monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
         monkeypatch.setenv("HF_ENDPOINT", f"http://127.0.0.1:{s.getsockname()[1]}")
-        assert bb._hub_reachable() is True
+        assert weights._hub_reachable() is True
         monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-        assert bb._hub_reachable() is False
+        assert weights._hub_reachable() is False
 
 
 def test_missing_explicit_weights_file(tmp_path):
@@ -521,13 +526,30 @@ def test_download_keeps_present_files_and_refuses_offline(tmp_path, monkeypatch)
 
 def test_cli(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    assert bb.main(["list", "--dir", str(tmp_path)]) == 0
+    assert main(["list", "--dir", str(tmp_path)]) == 0
     listing = capsys.readouterr().out
     assert all(name in listing for name in BACKBONES) and "hf-hub:timm/vit_base_patch16_224.dino" in listing
-    assert bb.main(["download", "--dir", str(tmp_path), "clip_vitb32"]) == 1
-    assert "unreachable" in capsys.readouterr().err
-    assert bb.main(["download", "bogus"]) == 1
+    # the project's errors: one `error:` line, exit 2 (errors.run_command)
+    assert main(["download", "--dir", str(tmp_path), "clip_vitb32"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "unreachable" in err and len(err.strip().splitlines()) == 1
+    assert main(["download", "bogus"]) == 2
     assert "resnet152" in capsys.readouterr().err
+    assert main(["list", "--tag", "tiny"]) == 0
+    rows = [line.split()[0] for line in capsys.readouterr().out.splitlines()[1:]]
+    assert rows == ["tiny_vit", "tiny_resnet"]
+
+
+def test_cli_bug_keeps_its_traceback(monkeypatch):
+    """Anything but the project's errors is a bug: it propagates (a traceback, exit 1), never an `error:` line."""
+    import geo_transfer.models.backbones.__main__ as cli
+
+    def broken(*args, **kwargs):
+        raise ValueError("a bug, not bad input")
+
+    monkeypatch.setattr(cli, "download_weights", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        main(["download", "tiny_vit"])
 
 
 # ---------------------------------------------------------------- registry and configs
@@ -536,15 +558,15 @@ def test_cli(tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize("name", list(BACKBONES))
 def test_registry_matches_library_metadata(name):
     spec = BACKBONES[name]
-    assert spec.family in ("cnn", "vit") and spec.weight_file == f"{name}.safetensors"
+    assert spec.family in ("cnn", "vit")
     if spec.library == "timm":
         cfg = timm.models.get_pretrained_cfg(spec.model_id)
         assert cfg is not None, f"timm has no pretrained cfg {spec.model_id}"
         lib_mean, lib_std = cfg.mean, cfg.std
         if name in PACKAGED_WEIGHTS:  # weights from an installed package, not the hub
-            assert spec.source.startswith(f"package:{PACKAGED_WEIGHTS[name].distribution}")
+            assert weights_source(name).startswith(f"package:{PACKAGED_WEIGHTS[name].distribution}")
         else:
-            assert spec.source == f"hf-hub:{cfg.hf_hub_id}"
+            assert weights_source(name) == f"hf-hub:{cfg.hf_hub_id}"
     else:
         cfg = open_clip.get_pretrained_cfg(spec.model_id, spec.pretrained_tag)
         assert cfg, f"open_clip has no {spec.model_id}/{spec.pretrained_tag}"
@@ -553,19 +575,35 @@ def test_registry_matches_library_metadata(name):
             assert cfg["quick_gelu"] and open_clip.get_model_config(spec.model_id)["quick_gelu"]
             assert tuple(lib_mean) == tuple(open_clip.OPENAI_DATASET_MEAN)
             assert tuple(lib_std) == tuple(open_clip.OPENAI_DATASET_STD)
-        assert cfg["hf_hub"].rstrip("/") in spec.source
+        assert cfg["hf_hub"].rstrip("/") in weights_source(name)
     assert spec.mean == pytest.approx(tuple(lib_mean), abs=1e-9)
     assert spec.std == pytest.approx(tuple(lib_std), abs=1e-9)
 
 
+def backbone_file(name: str) -> dict:
+    """``conf/backbone/<name>.yaml`` merged over ``_defaults.yaml``, as its defaults list says (checked)."""
+    own = OmegaConf.to_container(OmegaConf.load(CONF_BACKBONE / f"{name}.yaml"))
+    assert own.pop("defaults") == ["_defaults"]
+    defaults = OmegaConf.to_container(OmegaConf.load(CONF_BACKBONE / "_defaults.yaml"))
+    return {**defaults, **own}
+
+
 def test_config_files_cover_the_registry():
-    assert sorted(p.stem for p in CONF_BACKBONE.glob("*.yaml")) == sorted(BACKBONES)
+    assert sorted(p.stem for p in CONF_BACKBONE.glob("*.yaml") if not p.stem.startswith("_")) == sorted(BACKBONES)
+
+
+@pytest.mark.parametrize("name", list(BACKBONES))
+def test_config_file_is_its_name_and_what_differs(name):
+    """A backbone file is at most 3 lines: the shared keys' defaults list, its name, and one choice of its own
+    (a CLIP ViT's ``ln_post``, a test model's ``pretrained: false``)."""
+    lines = (CONF_BACKBONE / f"{name}.yaml").read_text().splitlines()
+    assert len(lines) <= 3 and lines[:2] == ["defaults: [_defaults]", f"name: {name}"], lines
 
 
 @pytest.mark.parametrize("name", list(BACKBONES))
 def test_config_file_holds_only_user_choices(name):
     """A backbone YAML holds its name and the factory's knobs, never a registry fact (nothing to keep in sync)."""
-    raw = OmegaConf.to_container(OmegaConf.load(CONF_BACKBONE / f"{name}.yaml"))
+    raw = backbone_file(name)
     spec = BACKBONES[name]
     registry_facts = {f.name for f in dataclasses.fields(BackboneSpec)} - {"img_size"}
     assert not set(raw) & (registry_facts | {"params", "num_blocks", "out_channels"}), set(raw) & registry_facts
@@ -586,13 +624,13 @@ def test_config_file_holds_only_user_choices(name):
 
 
 def test_default_input_size_comes_from_the_registry():
-    assert bb.input_size("tiny_vit") == BACKBONES["tiny_vit"].img_size == 224
-    assert bb.input_size("tiny_vit", 160) == 160
+    assert input_size("tiny_vit") == BACKBONES["tiny_vit"].img_size == 224
+    assert input_size("tiny_vit", 160) == 160
     assert create_backbone("tiny_resnet", pretrained=False).img_size == BACKBONES["tiny_resnet"].img_size
-    cfg = OmegaConf.create({"backbone": OmegaConf.load(CONF_BACKBONE / "clip_rn50x4.yaml"), "paths": {"weights_dir": "w"}})
+    cfg = OmegaConf.create({"backbone": backbone_file("clip_rn50x4"), "paths": {"weights_dir": "w"}})
     assert cfg.backbone.img_size == 224 != open_clip.get_model_config("RN50x4-quickgelu")["vision_cfg"]["image_size"]
     with pytest.raises(ValueError, match="must be one of mean, std, img_size"):
-        bb.spec_value("tiny_vit", "paper_params")
+        spec_value("tiny_vit", "paper_params")
 
 
 # ---------------------------------------------------------------- paper backbones (slow)

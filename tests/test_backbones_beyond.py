@@ -18,8 +18,16 @@ import timm
 import torch
 from safetensors.torch import save_file
 
-from geo_transfer.models import backbones as bb
-from geo_transfer.models.backbones import BACKBONES, BEYOND_PAPER_BACKBONES, controlled_pairs, create_backbone
+from geo_transfer.models.backbones import (
+    BACKBONES,
+    BEYOND_PAPER_BACKBONES,
+    WeightsNotFoundError,
+    controlled_pairs,
+    create_backbone,
+    weights_source,
+)
+from geo_transfer.models.backbones.__main__ import main
+from geo_transfer.models.backbones.libraries import library_model
 
 from conftest import FAST_COMMON, compose
 
@@ -81,7 +89,7 @@ def _images(batch: int, size: int = 224, seed: int = 1) -> torch.Tensor:
 
 def _library_tower(name: str) -> torch.nn.Module:
     """The library's image tower of ``name`` at random init (timm model, or open_clip ``visual``)."""
-    model = bb._library_model(BACKBONES[name], None, 224)
+    model = library_model(BACKBONES[name], None, 224)
     return model if BACKBONES[name].library == "timm" else model.visual
 
 
@@ -104,11 +112,11 @@ def test_registry_facts_come_from_the_libraries(name):
     spec = BACKBONES[name]
     if spec.library == "timm":
         cfg = timm.models.get_pretrained_cfg(spec.model_id)
-        assert spec.source == f"hf-hub:{cfg.hf_hub_id}" and cfg.hf_hub_id == f"timm/{spec.model_id}"
+        assert weights_source(name) == f"hf-hub:{cfg.hf_hub_id}" and cfg.hf_hub_id == f"timm/{spec.model_id}"
         mean, std = cfg.mean, cfg.std
     else:
         cfg = open_clip.get_pretrained_cfg(spec.model_id, spec.pretrained_tag)
-        assert cfg["hf_hub"].strip("/") in spec.source
+        assert cfg["hf_hub"].strip("/") in weights_source(name)
         mean, std = cfg["mean"], cfg["std"]
     assert spec.mean == tuple(mean) and spec.std == tuple(std) and spec.img_size == 224
     assert spec.paper_params is None and spec.pretraining
@@ -123,7 +131,7 @@ def test_registry_pairs_hold_the_pretraining_fixed():
 
 
 def test_list_prints_the_six_with_parameter_counts(tmp_path, capsys):
-    assert bb.main(["list", "--dir", str(tmp_path)]) == 0
+    assert main(["list", "--dir", str(tmp_path)]) == 0
     rows = {line.split()[0]: line.split() for line in capsys.readouterr().out.splitlines()[1:]}
     for name in BEYOND_PAPER_BACKBONES:
         with torch.device("meta"):
@@ -221,9 +229,9 @@ def test_weight_file_round_trip_through_the_library_loader(name, small, tmp_path
     the backbone computes what the saved model computes."""
     torch.manual_seed(3)
     spec = BACKBONES[name]
-    saved = bb._library_model(spec, None, None).eval()  # native size: DINOv2's file has 37 x 37 positions
+    saved = library_model(spec, None, None).eval()  # native size: DINOv2's file has 37 x 37 positions
     save_file({k: v.detach().contiguous().clone() for k, v in saved.state_dict().items()},
-              str(tmp_path / spec.weight_file))
+              str(tmp_path / f"{name}.safetensors"))
     b = create_backbone(name, weights_dir=tmp_path).eval()
     fresh = create_backbone(name, pretrained=False).eval()
     x = _images(2)
@@ -241,13 +249,13 @@ def test_weight_file_round_trip_through_the_library_loader(name, small, tmp_path
                     p = trunk.num_prefix_tokens
                     ref = ref[:, p:].transpose(1, 2).reshape(out.shape)
             torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
-    assert b.weights_file == tmp_path / spec.weight_file
+    assert b.weights_file == tmp_path / f"{name}.safetensors"
 
 
 @pytest.mark.parametrize("name", BEYOND_PAPER_BACKBONES)
 def test_offline_missing_weights_name_the_file_and_the_command(name, tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    with pytest.raises(bb.WeightsNotFoundError, match=rf"{name}\.safetensors.*download --dir .* {name}`"):
+    with pytest.raises(WeightsNotFoundError, match=rf"{name}\.safetensors.*download --dir .* {name}`"):
         create_backbone(name, weights_dir=tmp_path)
 
 

@@ -12,7 +12,7 @@ from geo_transfer.models.backbones import BACKBONES as REGISTRY
 
 from conftest import CONF_DIR, compose
 
-BACKBONES = sorted(p.stem for p in (CONF_DIR / "backbone").glob("*.yaml"))
+BACKBONES = sorted(p.stem for p in (CONF_DIR / "backbone").glob("*.yaml") if not p.stem.startswith("_"))
 DATA = sorted(p.stem for p in (CONF_DIR / "data").glob("*.yaml"))
 EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
 

@@ -13,7 +13,8 @@ import torch
 from omegaconf import open_dict
 
 from geo_transfer.errors import ConfigError
-from geo_transfer.models.backbones import _get_spec, _OpenClipViT, create_backbone
+from geo_transfer.models.backbones import create_backbone, get_spec
+from geo_transfer.models.backbones.adapters import _OpenClipViT
 from geo_transfer.models.lora import add_lora, default_targets, is_adapter_parameter, merge_lora
 from geo_transfer.models.module import GeoTransferModule
 
@@ -32,7 +33,7 @@ def _small_clip_vit() -> _OpenClipViT:
         embed_dim=16, quick_gelu=True,
         vision_cfg=dict(image_size=224, layers=2, width=32, patch_size=32, head_width=16),
         text_cfg=dict(context_length=8, vocab_size=64, width=16, heads=2, layers=1))
-    b = _OpenClipViT("clip_vitb32", _get_spec("clip_vitb32"), clip.visual, 224)
+    b = _OpenClipViT("clip_vitb32", get_spec("clip_vitb32"), clip.visual, 224)
     b.freeze()
     return b
 

@@ -107,12 +107,13 @@ def _served(names: list[str], safetensors_for: tuple[str, ...] = (), half: bool 
     those in ``bin_for``, which get ``open_clip_pytorch_model.bin`` (open_clip's fallback).
     Returns ``(files, state dicts by name)``.
     """
-    from geo_transfer.models.backbones import BACKBONES, _library_model
+    from geo_transfer.models.backbones import BACKBONES
+    from geo_transfer.models.backbones.libraries import library_model
 
     files, states = {}, {}
     for name in names:
         spec = BACKBONES[name]
-        sd = {k: v.detach().contiguous().clone() for k, v in _library_model(spec, None, None).state_dict().items()}
+        sd = {k: v.detach().contiguous().clone() for k, v in library_model(spec, None, None).state_dict().items()}
         if half:  # half the bytes to serve; the loaders cast into the float32 parameters
             sd = {k: v.half() if v.is_floating_point() else v for k, v in sd.items()}
         states[name] = sd
@@ -148,7 +149,7 @@ def _download(hub: FakeHub, weights: Path, names: list[str], tmp_path: Path, uma
     if small:  # the libraries build the architectures small, as in the test process (test_backbones_beyond)
         command = ["-c", "import sys, pytest; sys.path.insert(0, 'tests'); "
                    "from test_backbones_beyond import shrink_libraries; shrink_libraries(pytest.MonkeyPatch()); "
-                   f"from geo_transfer.models.backbones import main; sys.exit(main({args!r}))"]
+                   f"from geo_transfer.models.backbones.__main__ import main; sys.exit(main({args!r}))"]
     else:
         command = ["-m", "geo_transfer.models.backbones", *args]
     return subprocess.run([sys.executable, *command], cwd=ROOT, env=env, capture_output=True, text=True,
@@ -233,9 +234,9 @@ def test_the_six_beyond_the_paper_download_under_their_hub_names(tmp_path, monke
     from geo_transfer.models.backbones import (
         BEYOND_PAPER_BACKBONES,
         create_backbone,
-        read_provenance,
         sha256_of,
     )
+    from geo_transfer.models.backbones.weight_files import read_provenance
 
     shrink_libraries(monkeypatch)
     names = list(BEYOND_PAPER_BACKBONES)

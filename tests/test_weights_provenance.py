@@ -13,19 +13,23 @@ import timm
 import torch
 from safetensors.torch import save_file
 
-import geo_transfer.models.backbones as bb
 from geo_transfer.models.backbones import (
     BACKBONES,
     WeightsMismatchError,
-    convert_packaged_weights,
     create_backbone,
-    packaged_weights_file,
+    download_weights,
+    packaged,
+    weights_source,
+)
+from geo_transfer.models.backbones.packaged import convert_packaged_weights, packaged_weights_file
+from geo_transfer.models.backbones.weight_files import (
     provenance_path,
     read_provenance,
     sha256_of,
     verify_weights,
     write_provenance,
 )
+from geo_transfer.models.backbones.weights import _save_state_dict
 
 from conftest import FAST_RIGID
 
@@ -97,9 +101,9 @@ def test_a_damaged_packaged_file_without_the_package_is_one_clear_error(converte
     path.write_bytes(data)
     provenance_path(path).write_text(record_text)
     _random_init(BACKBONES[LITE0].model_id)(path)
-    module = bb.PACKAGED_WEIGHTS[LITE0].module
-    real = bb.importlib.util.find_spec
-    monkeypatch.setattr(bb.importlib.util, "find_spec", lambda m, *a: None if m == module else real(m, *a))
+    module = packaged.PACKAGED_WEIGHTS[LITE0].module
+    real = packaged.importlib.util.find_spec
+    monkeypatch.setattr(packaged.importlib.util, "find_spec", lambda m, *a: None if m == module else real(m, *a))
     with pytest.raises(WeightsMismatchError, match=rf"weight file {re.escape(str(path))} is not the file its record "
                                                    r"describes .*cannot be converted again: .*pip install"):
         create_backbone(LITE0, weights_dir=tmp_path)
@@ -107,10 +111,10 @@ def test_a_damaged_packaged_file_without_the_package_is_one_clear_error(converte
 
 def _downloaded(weights_dir, name="tiny_resnet"):
     """A weight file as ``download`` leaves it (a state dict saved by the same writer, and its record)."""
-    path = weights_dir / BACKBONES[name].weight_file
+    path = weights_dir / f"{name}.safetensors"
     weights_dir.mkdir(parents=True, exist_ok=True)
-    bb._save_state_dict(timm.create_model(BACKBONES[name].model_id), path)
-    write_provenance(path, name, source=BACKBONES[name].source, weights_dir=weights_dir)
+    _save_state_dict(timm.create_model(BACKBONES[name].model_id), path)
+    write_provenance(path, name, source=weights_source(name), weights_dir=weights_dir)
     return path
 
 
@@ -151,7 +155,7 @@ def test_download_keeps_a_checked_file_and_makes_a_failing_one_again(converted, 
     path.write_bytes(data)
     provenance_path(path).write_text(record_text)
     stamp = path.stat().st_mtime_ns
-    assert bb.download_weights([LITE0], tmp_path) == [path] and path.stat().st_mtime_ns == stamp  # kept
+    assert download_weights([LITE0], tmp_path) == [path] and path.stat().st_mtime_ns == stamp  # kept
     _truncate(path)
-    bb.download_weights([LITE0], tmp_path)
+    download_weights([LITE0], tmp_path)
     assert path.read_bytes() == data and read_provenance(path)["sha256"] == sha256_of(path)

@@ -1,10 +1,2 @@
-# DINO ViT-B/16 (Caron et al., 2021), self-supervised on ImageNet-1k.
-# Model id, family, normalization, parameters: the registry (BACKBONES, geo_transfer/models/backbones.py).
+defaults: [_defaults]
 name: dino_vitb16
-pretrained: true
-weights: null            # a local weight file; null = ${paths.weights_dir}/<name>.safetensors
-weights_dir: ${paths.weights_dir}
-freeze_blocks: 0         # freeze the first k blocks (ViT) / stages (CNN); 0 = train all
-freeze_stem: false       # authors: patch/position embeddings and pre-LN stay trainable | true: frozen with the k blocks
-frozen: false            # freeze the whole backbone
-img_size: ${backbone_spec:${backbone.name},img_size}   # input side, px: the registry's (the paper's 224); a ViT also runs at e.g. 384

@@ -1,11 +1,2 @@
-# SigLIP 2 ViT-B/16 image tower (Tschannen et al., 2025), WebLI (open_clip). No CLS token: its embedding is an
-# attention-pool head; the feature map is the 14 x 14 tokens after the final norm, before that head (dropped).
-# Model id, family, normalization, parameters: the registry (BACKBONES, geo_transfer/models/backbones.py); docs/backbones.md.
+defaults: [_defaults]
 name: siglip2_vitb16
-pretrained: true
-weights: null            # a local weight file; null = ${paths.weights_dir}/<name>.safetensors
-weights_dir: ${paths.weights_dir}
-freeze_blocks: 0         # freeze the first k blocks (ViT) / stages (CNN); 0 = train all
-freeze_stem: false       # authors: patch/position embeddings and pre-LN stay trainable | true: frozen with the k blocks
-frozen: false            # freeze the whole backbone
-img_size: ${backbone_spec:${backbone.name},img_size}   # input side, px: the registry's (the paper's 224); a ViT also runs at e.g. 384

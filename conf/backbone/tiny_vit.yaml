@@ -1,10 +1,3 @@
-# Tiny test ViT (timm `test_vit`). For tests and demos only: random init by default.
-# Model id, family, normalization, parameters: the registry (BACKBONES, geo_transfer/models/backbones.py).
+defaults: [_defaults]
 name: tiny_vit
-pretrained: false
-weights: null            # a local weight file; null = ${paths.weights_dir}/<name>.safetensors
-weights_dir: ${paths.weights_dir}
-freeze_blocks: 0         # freeze the first k blocks (ViT) / stages (CNN); 0 = train all
-freeze_stem: false       # authors: patch/position embeddings and pre-LN stay trainable | true: frozen with the k blocks
-frozen: false            # freeze the whole backbone
-img_size: ${backbone_spec:${backbone.name},img_size}   # input side, px: the registry's (the paper's 224); a ViT also runs at e.g. 384
+pretrained: false        # for tests and demos: random init by default

@@ -19,5 +19,5 @@ hydra:
     dir: ${paths.log_dir}/multiruns/adapters_grid
   sweeper:
     params:
-      backbone: clip_vitb32,dinov3_vitb16
+      backbone: ${backbones:adapters}   # the registry entries tagged adapters: CLIP ViT-B/32, DINOv3 ViT-B/16
       adaptation: lora,freeze_0,freeze_4,freeze_8,freeze_12

@@ -16,4 +16,4 @@ hydra:
     dir: ${paths.log_dir}/multiruns/controlled_grid
   sweeper:
     params:
-      backbone: dinov3_convnext_b,dinov3_vitb16,laion_convnext_b,laion_vitb16
+      backbone: ${backbones:controlled}   # the registry entries tagged controlled: both pairs

@@ -45,6 +45,6 @@ hydra:
   sweeper:
     params:
       task: rigid,fmatrix
-      backbone: tiny_vit,tiny_resnet
+      backbone: ${backbones:tiny}   # the registry entries tagged tiny: tiny_vit, tiny_resnet
       data.n: 8,16
       data.split: 0,1

@@ -28,4 +28,4 @@ hydra:
     subdir: ${run_name:${hydra.overrides.task}}   # e.g. backbone=dino_vitb16,data.n=64,data.split=0
   sweeper:
     params:
-      backbone: resnet152,efficientnetv2_m,clip_rn101,clip_rn50x4,clip_vitb32,clip_vitb16,dino_vitb16
+      backbone: ${backbones:paper}   # the registry entries tagged paper: the seven of the paper, in its order

@@ -1,6 +1,7 @@
 # @package _global_
 # The paper's hyper-parameter search of the rigid task: Adam lr in {6e-5, 1e-4} x batch in {32, 4}, every
-# backbone, at one training size and split (the paper does not say at which; ours: the largest, 4048, split 0).
+# backbone (the axis of paper_sweep: ${backbones:paper}), at one training size and split (the paper does not say
+# at which; ours: the largest, 4048, split 0).
 #   python train.py -m experiment=rigid_hparams                   # 2 x 2 x 7 = 28 jobs
 #   python train.py -m experiment=rigid_hparams data.n=256        # at another size
 # rigid_grid uses lr 1e-4 and batch 32 (conf/train.yaml, conf/data/imagenette.yaml): the paper's reported setting.
@@ -13,7 +14,6 @@ hydra:
     dir: ${paths.log_dir}/multiruns/rigid_hparams
   sweeper:
     params:
-      backbone: resnet152,efficientnetv2_m,clip_rn101,clip_rn50x4,clip_vitb32,clip_vitb16,dino_vitb16
       optim.lr: 6e-5,1e-4
       data.batch_size: 32,4
       data.n: 4048

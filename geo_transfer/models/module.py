@@ -15,13 +15,11 @@ from torch import Tensor
 from torchmetrics import MeanMetric
 
 from geo_transfer.errors import ConfigError
-from geo_transfer.models.backbones import create_backbone
+from geo_transfer.models.backbones import backbone_from_config
 from geo_transfer.models.encoder import PairEncoder
 from geo_transfer.models.freezing import check_finetune, check_lora_backbone, fixed_parts
 from geo_transfer.models.lora import LORA_ARGS, add_lora
 from geo_transfer.models.tasks import make_task
-
-BACKBONE_ARGS = ("pretrained", "weights", "weights_dir", "freeze_blocks", "frozen", "img_size", "freeze_stem", "ln_post")
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +61,7 @@ class GeoTransferModule(L.LightningModule):
         self.task = make_task(dict(task))
         if finetune == "lora":
             check_lora_backbone(backbone)
-        net = create_backbone(backbone["name"], **{k: backbone[k] for k in BACKBONE_ARGS if k in backbone})
+        net = backbone_from_config(backbone)
         #: what metrics.json records of the adapters (:func:`add_lora`); None unless finetune=lora
         self.lora_record = None
         if finetune == "lora":  # adapters before the encoder is built: a CNN's go channels-last with it
