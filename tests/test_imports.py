@@ -123,3 +123,36 @@ def test_every_module_imports_in_a_fresh_interpreter():
     result = subprocess.run([sys.executable, "-c", code, *names], cwd=ROOT, capture_output=True, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
+
+
+def third_party_imports(path: Path) -> set[str]:
+    """The top-level names of every module ``path`` imports (``timm`` for ``from timm.data import x``)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+BACKBONES_PACKAGE = "geo_transfer.models.backbones"
+
+
+def test_only_the_libraries_module_imports_timm_and_open_clip():
+    importers = sorted(name for name, path in module_names().items()
+                       if third_party_imports(path) & {"timm", "open_clip"})
+    assert importers == [f"{BACKBONES_PACKAGE}.libraries"]
+
+
+def test_the_backbones_package_is_entered_by_its_interface():
+    """Outside ``models/backbones/`` the project imports the package (its ``__init__``), never one of its modules;
+    inside, the package imports nothing of the project but the error types and the freezing rule."""
+    graph = import_graph()
+    inside = {m for m in graph if m.startswith(BACKBONES_PACKAGE + ".")}
+    assert f"{BACKBONES_PACKAGE}.registry" in inside and f"{BACKBONES_PACKAGE}.factory" in inside
+    reaching_in = sorted(f"{m} -> {t}" for m, targets in graph.items() if m != BACKBONES_PACKAGE and m not in inside
+                         for t in targets & inside)
+    assert reaching_in == []
+    outward = {t for m in inside | {BACKBONES_PACKAGE} for t in graph[m]} - inside - {BACKBONES_PACKAGE}
+    assert outward == {"geo_transfer.errors", "geo_transfer.models.freezing"}

@@ -8,12 +8,13 @@
   after the final norm. The feature map is the tokens after the final norm, before that head, which is dropped.
 
 timm ViTs with registers (DINOv2 ``reg4``, DINOv3) need no layout of their own: the generic timm ViT adapter in
-:mod:`geo_transfer.models.backbones` drops ``num_prefix_tokens`` tokens, which counts the CLS token and the
+:mod:`geo_transfer.models.backbones.adapters` drops ``num_prefix_tokens`` tokens, which counts the CLS token and the
 registers.
 
-A layout says what :class:`geo_transfer.models.backbones.Backbone` needs (stride, channels, the stem's and each
+A layout says what :class:`geo_transfer.models.backbones.adapters.Backbone` needs (stride, channels, the stem's and each
 block's parameter prefixes, the tower's parameter count as released) and how to compute the feature map. The
-library modules arrive built; this module only reads their structure, so it imports neither timm nor open_clip.
+library modules arrive built; this module only reads their structure, so it imports neither timm nor open_clip
+(:mod:`.libraries` does).
 """
 
 from __future__ import annotations
