@@ -196,7 +196,7 @@ def test_hub_error_is_one_line_and_a_rerun_continues(tmp_path, fail, fix):
         hub.fail = fail
         r = _download(hub, weights, ["tiny_vit", "tiny_resnet"], tmp_path)
         lines = [line for line in r.stderr.splitlines() if line.startswith("error:")]
-        assert r.returncode == 1 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-3000:]
+        assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-3000:]
         assert "backbone 'tiny_resnet'" in lines[0] and "timm/test_resnet.r160_in1k" in lines[0]
         assert re.search(fix, lines[0]), lines[0]
         assert (weights / "tiny_vit.safetensors").stat().st_mtime_ns == kept  # saved files stay
