@@ -257,7 +257,7 @@ class _OpenClipResNet(Backbone):
 
 
 class _LayoutTower(Backbone):
-    """A tower described by a :class:`geo_transfer.models.timm_towers.TowerLayout`: timm ConvNeXt (DINOv3, and
+    """A tower described by a :class:`.towers.TowerLayout`: timm ConvNeXt (DINOv3, and
     open_clip's CLIP ConvNeXt trunk), open_clip towers on a timm ViT trunk (SigLIP 2)."""
 
     def __init__(self, name: str, spec: BackboneSpec, model: nn.Module, img_size: int, layout: TowerLayout):
