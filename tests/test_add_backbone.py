@@ -12,6 +12,7 @@ import torch
 import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
@@ -36,14 +37,16 @@ def new_backbone(tmp_path, monkeypatch):
 
 
 def _cfg_job(overrides: list[str], capsys) -> dict:
-    """``python train.py --cfg job --resolve <overrides>``, run in this process (so it sees the test's entry)."""
-    argv = sys.argv
+    """``python train.py --cfg job --resolve <overrides>``, run in this process (so it sees the test's entry);
+    Hydra's global state is put back as it was, so later compositions in this process are not affected."""
+    argv, hydra_cfg = sys.argv, HydraConfig.instance().cfg
     sys.argv = ["train.py", "--cfg", "job", "--resolve", *overrides]
     try:
         runpy.run_path(str(ROOT / "train.py"), run_name="__main__")
     finally:
         sys.argv = argv
         GlobalHydra.instance().clear()
+        HydraConfig.instance().cfg = hydra_cfg
     return yaml.safe_load(capsys.readouterr().out)
 
 
