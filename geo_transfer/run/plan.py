@@ -165,7 +165,8 @@ def compose_jobs(overrides: Sequence[str], config_dir: str | os.PathLike = CONF_
     try:
         with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base="1.3"):
             first = compose(config_name="train", overrides=base, return_hydra_config=True)
-            params = OmegaConf.to_container(first.hydra.sweeper.params) or {}
+            params = first.hydra.sweeper.params  # a grid's axes, e.g. ${backbones:<tag>}; null without an experiment
+            params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
             jobs = []
             for job in grid_jobs(overrides, params):
                 # Composing is slow: compose once per choice of config groups (and +/~ edits), then set plain values.
