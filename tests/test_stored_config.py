@@ -78,3 +78,18 @@ def test_a_checkpoint_naming_moved_targets_and_the_old_optimizer_evaluates(tmp_p
     monkeypatch.setitem(stored_config.MOVED_TARGETS, old_path, new_target)
     assert stored_config.load_checkpoint(old)[CONFIG_KEY]["data"]["_target_"] == new_target
     assert evaluated(old, "old") == evaluated(best, "new") == pytest.approx(trained["test"], rel=1e-5)
+
+
+def test_every_moved_target_names_a_class_that_exists_under_its_new_path():
+    """The table is the promise that a checkpoint of the earlier layout evaluates: each new path must locate, and no
+    old path may still exist (else it would not have needed mapping)."""
+    from hydra.utils import get_object
+
+    for old, new in stored_config.MOVED_TARGETS.items():
+        if "${" in new:  # the requested config's unresolved sample target: its resolved forms are listed too
+            assert all(new.replace("${oc.select:task.name,rigid}", t) in stored_config.MOVED_TARGETS.values()
+                       for t in ("rigid", "fmatrix")), new
+            continue
+        assert get_object(new) is not None, new
+        with pytest.raises(ImportError):
+            get_object(old)

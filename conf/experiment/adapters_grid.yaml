@@ -5,7 +5,7 @@
 # with kitti_grid's protocol: the authors' data ratios x three splits.
 #   python train.py -m experiment=adapters_grid                   # 2 x 5 x 8 x 3 = 240 jobs
 #   python train.py -m experiment=adapters_grid lora.rank=16      # other adapter settings (conf/train.yaml: lora)
-#   python -m geo_transfer.sweeps plan experiment=adapters_grid
+#   python -m geo_transfer.run.sweeps plan experiment=adapters_grid
 # One axis, `adaptation` (conf/adaptation/), pairs each finetune mode with its backbone setting: LoRA with no block
 # frozen (the adapters go into every block), full fine-tuning with k blocks frozen.
 defaults:

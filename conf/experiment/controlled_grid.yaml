@@ -4,7 +4,7 @@
 # task with kitti_grid's protocol: the authors' data ratios x three splits, the paper's budget (protocol=authors).
 # The paper's own comparison changes the pretraining with the architecture; here only the architecture changes.
 #   python train.py -m experiment=controlled_grid                 # 4 x 8 x 3 = 96 jobs
-#   python -m geo_transfer.sweeps plan experiment=controlled_grid
+#   python -m geo_transfer.run.sweeps plan experiment=controlled_grid
 #   python -m geo_transfer.results <log_dir>/multiruns/controlled_grid --out results/controlled   # one panel per pair
 defaults:
   - kitti_grid

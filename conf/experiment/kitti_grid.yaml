@@ -2,7 +2,7 @@
 # Fundamental-matrix study on KITTI stereo pairs: the seven backbones x the authors' data ratios x three splits.
 #   python train.py -m experiment=kitti_grid                      # 7 x 8 x 3 = 168 jobs
 #   python train.py -m experiment=kitti_grid hydra/launcher=slurm hydra.launcher.partition=gpu
-#   python -m geo_transfer.sweeps plan experiment=kitti_grid --compare-protocols   # pairs, epochs, steps of every job
+#   python -m geo_transfer.run.sweeps plan experiment=kitti_grid --compare-protocols   # pairs, epochs, steps of every job
 # The size axis is the authors' (params.py SEQ_RATIOS): data.ratio takes max(8, int(len(sequence) * ratio)) pairs of
 # each training sequence, at its head / middle / tail for splits 0 / 1 / 2 (Dataset.py get_dataloader_stereo). The
 # budget is the protocol's kitti table (conf/protocol/authors.yaml: epochs per ratio; ours: per training size).

@@ -2,9 +2,9 @@
 # What the paper's grids share (rigid_grid, kitti_grid, flyingthings_grid and the studies built on them); not a grid
 # itself: protocol=authors (conf/protocol/authors.yaml: the authors' epochs per size, stopping rule, test of the final
 # model; protocol=ours on the command line gives ours), the training budget of the grid's study
-# (`python -m geo_transfer.sweeps plan experiment=<grid> [--compare-protocols]` prints it), the seven backbones, and
+# (`python -m geo_transfer.run.sweeps plan experiment=<grid> [--compare-protocols]` prints it), the seven backbones, and
 # fixed job directories, so that running a sweep again skips its completed jobs and resumes its interrupted ones
-# (geo_transfer/runs.py).
+# (geo_transfer/run/naming.py).
 defaults:
   - override /callbacks: early_stopping   # used by protocol=ours (budget.stopping=early_stopping)
   - override /protocol: authors

@@ -139,7 +139,7 @@ tables:
     checked: false
     provenance: >-
       Entered from a reading of the paper's Table 1; not yet compared with its text. The same values are the
-      registry's `paper_params` (geo_transfer/models/backbones.py); a test keeps the two equal.
+      registry's `paper_params` (geo_transfer/models/backbones/registry.py); a test keeps the two equal.
     where: {}
     metrics:
       params:

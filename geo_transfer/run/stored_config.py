@@ -37,6 +37,17 @@ REQUESTED_KEY = "geo_transfer_requested_config"
 #: moved still evaluates. An entry maps the class itself; a moved module is listed once per class it holds.
 MOVED_TARGETS: dict[str, str] = {
     "geo_transfer.cli.CheckRunDirectory": "geo_transfer.run.cli.CheckRunDirectory",
+    **{f"geo_transfer.data.{old}": f"geo_transfer.data.{new}" for old, new in (
+        ("kitti_datamodule.KittiDataModule", "kitti.kitti_datamodule.KittiDataModule"),
+        ("flyingthings_datamodule.FlyingThingsDataModule", "flyingthings.flyingthings_datamodule.FlyingThingsDataModule"),
+        ("imagenette_datamodule.ImagenetteDataModule", "imagenette.imagenette_datamodule.ImagenetteDataModule"),
+        ("sample_datamodule.SampleDataModule", "sample.sample_datamodule.SampleDataModule"),
+        ("sample_datamodule.SampleData.rigid", "sample.sample_datamodule.SampleData.rigid"),
+        ("sample_datamodule.SampleData.fmatrix", "sample.sample_datamodule.SampleData.fmatrix"),
+        ("sample_datamodule.SampleData.${oc.select:task.name,rigid}",  # the requested (unresolved) config
+         "sample.sample_datamodule.SampleData.${oc.select:task.name,rigid}"),
+        ("planar_datamodule.PlanarDataModule", "sample.planar_datamodule.PlanarDataModule"),
+    )},
 }
 
 #: The optimizer of configs written before ``optim`` named its class (``_target_``): the paper's Adam.
