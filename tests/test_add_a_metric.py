@@ -1,4 +1,5 @@
-"""The recipes of ``docs/extending.md``, each followed as written: a metric, a backbone, a data set."""
+"""The metric recipe of ``docs/extending.md``, followed as written (the backbone and the data set recipes:
+``test_add_backbone.py``, ``test_add_a_data_set.py``)."""
 
 from __future__ import annotations
 
