@@ -10,6 +10,10 @@ one holding ``NaN`` or ``Infinity`` (a diverged run recorded before runs stopped
 (``evaluate.py baseline=...``: ``backbone`` null, ``baseline`` set) is a completed run whose values fill the
 ``<baseline>_<metric>`` columns. Every record is read through :mod:`geo_transfer.run.record`, which writes them and
 documents their schema.
+
+The module is over 400 lines because it is one concern, records in and the table out: finding run directories,
+the row of a record, the table's columns and types, the retry rule's choice of attempts and the metric helpers
+every table and figure reads the table with.
 """
 
 from __future__ import annotations

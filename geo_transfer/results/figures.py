@@ -7,6 +7,10 @@ never through ``pyplot``, so they work headless and leave no global figure state
 
 Conventions (the paper's): error bars are std/3 over splits; ViTs are solid lines, CNNs dashed;
 one colour per backbone, the same in every figure of a table.
+
+The module is over 400 lines because the figures are one concern: each is a short function over the same
+helpers (the canvas, the curve with its error bars, the size axis, the backbone styles, saving), which keep every
+figure of a study drawn alike.
 """
 
 from __future__ import annotations

@@ -12,6 +12,10 @@ averaged first, so every split counts once. The paper's value lies *within* our 
 ``|paper − mean| ≤ std + r``, ``r`` being half a unit of the paper's last printed digit (``0.19`` stands for any
 value in [0.185, 0.195]); with a single split the spread is that rounding alone. A cell the sweep has no runs for is
 listed as missing, with the reason.
+
+The module is over 400 lines because reading the reference file, matching its cells to runs and rendering the
+comparison are one concern: the comparison's rules (what counts as a match, as within, as missing) live in one
+place, beside both renderings.
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ disk), removes degenerate ones, takes the few-shot training subset
 (:meth:`~geo_transfer.data.pairs.base.PairDataModule.train_subset`), replaces pairs without usable correspondences
 and builds one :class:`~geo_transfer.data.pairs.fmatrix_dataset.FundamentalPairDataset` per stage (the items are
 described there). The candidate pairs themselves (:class:`~geo_transfer.data.pairs.view_pairs.ViewPair`, frame
-pairing, the degenerate-pair filter) are :mod:`geo_transfer.data.pairs.view_pairs`.
+pairing, the degenerate-pair filter) are :mod:`geo_transfer.data.pairs.view_pairs`. (A few lines over 400: the
+base is one concern, candidate pairs to the datasets of the three stages.)
 """
 
 from __future__ import annotations
