@@ -188,6 +188,18 @@ def test_first_use_converts_the_package_then_reads_the_file(tmp_path, source_sta
     assert weights_record(create_backbone(NAME, pretrained=False)) == {"file": None, "sha256": None}
 
 
+
+def test_converting_on_first_use_draws_nothing_from_the_global_generator(tmp_path):
+    """A seeded run that converts the package's weights on first use must start from the same numbers as the same run
+    once the file exists (the head is initialised after the backbone is built): the conversion's throw-away model
+    draws nothing from torch's global generator."""
+    torch.manual_seed(0)
+    create_backbone(NAME, weights_dir=tmp_path / "first")  # converts
+    after_converting = torch.rand(4)
+    torch.manual_seed(0)
+    create_backbone(NAME, weights_dir=tmp_path / "first")  # reads the file
+    torch.testing.assert_close(torch.rand(4), after_converting, rtol=0, atol=0)
+
 def _hide_package(monkeypatch):
     real = packaged.importlib.util.find_spec
     module = packaged.PACKAGED_WEIGHTS[NAME].module

@@ -143,7 +143,10 @@ def convert_packaged_weights(name: str, weights_dir: str | os.PathLike) -> Path:
     spec, pkg = get_spec(name), PACKAGED_WEIGHTS[name]
     src_path = packaged_weights_file(name)
     source = torch.load(src_path, map_location="cpu", weights_only=True)
-    model = libraries.plain_timm_model(spec.model_id)
+    # A model only to read its keys and shapes: its random init must not draw from the global generator, or a run
+    # that converts the weights on first use would start its head from other numbers than the same run a second time.
+    with torch.random.fork_rng(devices=[]):
+        model = libraries.plain_timm_model(spec.model_id)
     target = model.state_dict()
     mapping = pkg.key_map(list(source), model)
     converted = {dst: source[src] for src, dst in mapping.items()}
