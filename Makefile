@@ -22,8 +22,9 @@ install: $(STAMP) ## create .venv and install the project with its dev extras
 demo: $(STAMP) ## the paper's question in miniature: pretrained vs random-init EfficientNet-Lite0, rigid task, CPU, ~6 min
 	HF_HUB_OFFLINE=1 $(PYTHON) train.py experiment=demo $(ARGS)
 
-test: $(STAMP) ## fast tests (real-data tests included when ../shared/data exists; skipped otherwise)
-	HF_HUB_OFFLINE=1 $(PYTHON) -m pytest -m "not slow" $(ARGS)
+WORKERS ?= auto
+test: $(STAMP) ## fast tests, one worker per core (WORKERS=0: in this process); real-data tests when ../shared/data exists
+	HF_HUB_OFFLINE=1 $(PYTHON) -m pytest -m "not slow" -n $(WORKERS) --dist loadfile $(ARGS)
 
 test-full: $(STAMP) ## all tests: adds the slow ones (paper backbones, sweeps, DDP, notebook)
 	HF_HUB_OFFLINE=1 $(PYTHON) -m pytest $(ARGS)

@@ -117,3 +117,37 @@ def planar_dm(tmp_path_factory):
                           cache_dir=str(tmp_path_factory.mktemp("cache")))
     dm.setup()
     return dm
+
+
+def run_main(script, args, run_dir, monkeypatch, capsys, cache=None):
+    """Run ``script`` (train.py or evaluate.py) as the command line would, in this process (a fresh interpreter
+    costs ~10 s of imports on these machines); ``(exit code, stderr)``. Outputs go to ``run_dir``, the cache to
+    ``cache`` (default: beside ``run_dir``)."""
+    import runpy
+    import sys
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("GEO_TRANSFER_CACHE", str(cache or run_dir.parent / "cache"))
+    monkeypatch.setattr(sys, "argv", [str(ROOT / script), *args, f"hydra.run.dir={run_dir}"])
+    capsys.readouterr()
+    code = 0
+    try:
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    except SystemExit as e:
+        code = e.code
+    return code, capsys.readouterr().err
+
+
+def run_module_main(module, args, monkeypatch, capsys):
+    """``python -m module args`` in this process; ``(exit code, stderr)``."""
+    import runpy
+    import sys
+
+    monkeypatch.setattr(sys, "argv", [module, *args])
+    capsys.readouterr()
+    code = 0
+    try:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+    except SystemExit as e:
+        code = e.code
+    return code, capsys.readouterr().err

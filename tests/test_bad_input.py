@@ -24,7 +24,7 @@ from geo_transfer.results.collect import collect_runs
 from geo_transfer.run.stored_config import CONFIG_KEY, load_checkpoint
 from geo_transfer.run.training import train
 
-from conftest import FAST_COMMON, FAST_RIGID, ROOT, compose
+from conftest import FAST_COMMON, FAST_RIGID, ROOT, compose, run_main, run_module_main
 
 
 def _fails(overrides, tmp_path, exc, match):
@@ -74,7 +74,7 @@ def test_n_larger_than_available(tmp_path):
 
 
 def test_unknown_mode_lists_choices(tmp_path):
-    _fails([*FAST_RIGID, "encoder.inputs=sum"], tmp_path, ValueError, r"encoder\.inputs='sum': expected one of both, transformed, both_hadamard, hadamard")
+    _fails([*FAST_RIGID, "encoder.inputs=sum"], tmp_path, ValueError, r"encoder\.inputs=.sum.: expected one of both, transformed, both_hadamard, hadamard")
 
 
 def test_cls_features_with_a_cnn(tmp_path):
@@ -104,32 +104,16 @@ def test_cli_exits_non_zero_with_one_clear_line(tmp_path):
     assert not (tmp_path / "run" / "metrics.json").exists() and (tmp_path / "run" / "failed.json").exists()
 
 
-def test_cli_unknown_backbone_lists_choices(tmp_path):
-    r = _cli(["backbone=resnet9000"], tmp_path)
-    assert r.returncode != 0
-    assert "Could not find 'backbone/resnet9000'" in r.stderr and "dino_vitb16" in r.stderr
+def test_cli_unknown_backbone_lists_choices(tmp_path, monkeypatch, capsys):
+    code, err = run_main("train.py", ["backbone=resnet9000"], tmp_path / "run", monkeypatch, capsys)
+    assert code != 0
+    assert "Could not find 'backbone/resnet9000'" in err and "dino_vitb16" in err
 
 
 # --- the command line, run in this process: exit code, one error line, no metrics.json -----------------------
 
 TINY_RUN = [*FAST_RIGID, "encoder.conv_channels=[16,32]", "task.head.hidden=[32,32]", "panel_pairs=0", "data.n=8",
             "trainer.max_steps=2", "trainer.val_check_interval=2", "+trainer.limit_val_batches=1", "test.baselines=false"]
-
-
-def _main(script, args, run_dir, monkeypatch, capsys, cache=None):
-    """Run ``script`` (train.py or evaluate.py) as the command line would, in this process; ``(exit code, stderr)``."""
-    import runpy
-
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("GEO_TRANSFER_CACHE", str(cache or run_dir.parent / "cache"))
-    monkeypatch.setattr(sys, "argv", [str(ROOT / script), *args, f"hydra.run.dir={run_dir}"])
-    capsys.readouterr()
-    code = 0
-    try:
-        runpy.run_path(str(ROOT / script), run_name="__main__")
-    except SystemExit as e:
-        code = e.code
-    return code, capsys.readouterr().err
 
 
 def _refused(result, pattern, run_dir):
@@ -172,7 +156,7 @@ def test_truncated_image_is_named(tmp_path, monkeypatch, capsys, fmt):
     cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 3])
     assert cv2.imread(str(cut)) is not None or fmt == "png"  # the silent case this test is about
     run = tmp_path / "run"
-    _refused(_main("train.py", ["task=rigid", "data=imagenette", *FAST_COMMON, f"data.root={root}", "data.val_size=2"],
+    _refused(run_main("train.py", ["task=rigid", "data=imagenette", *FAST_COMMON, f"data.root={root}", "data.val_size=2"],
                    run, monkeypatch, capsys), rf"cannot decode image .*cut\.{fmt}", run)
     assert "cut" in json.loads((run / "failed.json").read_text())["exception"]
 
@@ -181,7 +165,7 @@ def test_truncated_image_is_named(tmp_path, monkeypatch, capsys, fmt):
                                            ("data.max_shift_px=16", "max_shift_px")])
 def test_data_and_task_ranges_must_agree(tmp_path, monkeypatch, capsys, override, key):
     run = tmp_path / "run"
-    _refused(_main("train.py", [*TINY_RUN, override], run, monkeypatch, capsys),
+    _refused(run_main("train.py", [*TINY_RUN, override], run, monkeypatch, capsys),
              rf"data\.{key}=\d+ disagrees with task\.{key}=\d+.*set task\.{key}=", run)
 
 
@@ -192,12 +176,12 @@ def test_task_range_moves_the_data_range(tmp_path):
 
 def test_resume_with_changed_config_is_refused(trained, tmp_path, monkeypatch, capsys):
     run = _copy_run(trained, tmp_path, finished=False)
-    line = _refused(_main("train.py", [*TINY_RUN, "resume=true", "optim.lr=0.001", "data.batch_size=2"], run,
+    line = _refused(run_main("train.py", [*TINY_RUN, "resume=true", "optim.lr=0.001", "data.batch_size=2"], run,
                           monkeypatch, capsys), r"resume=true would continue .*last\.ckpt.*force=true", run)
     assert "optim.lr: 0.0001 -> 0.001" in line and "data.batch_size: 4 -> 2" in line
     assert "data.num_workers" not in line  # settings that do not change the result are not compared
     # the same settings resume (a change to the display only is fine)
-    code, err = _main("train.py", [*TINY_RUN, "resume=true", "data.num_workers=0"], run, monkeypatch, capsys)
+    code, err = run_main("train.py", [*TINY_RUN, "resume=true", "data.num_workers=0"], run, monkeypatch, capsys)
     assert code == 0, err[-3000:]
     assert "resuming from" in (run / "train.log").read_text() and (run / "metrics.json").is_file()
 
@@ -209,7 +193,7 @@ def test_finished_run_reused_with_another_config_is_refused(trained, tmp_path, m
     for name in ("config.yaml", "hydra.yaml", "overrides.yaml"):
         (run / ".hydra" / name).write_text(f"# the finished run's {name}\n")
     hydra_before = {p.name: p.read_text() for p in (run / ".hydra").glob("*.yaml")}
-    code, err = _main("train.py", [*TINY_RUN, "data.n=4"], run, monkeypatch, capsys)
+    code, err = run_main("train.py", [*TINY_RUN, "data.n=4"], run, monkeypatch, capsys)
     lines = [line for line in err.splitlines() if line.startswith("error:")]
     assert code == 2 and len(lines) == 1 and "Traceback" not in err, err[-3000:]
     assert f"{run} already holds the result of another config (data.n: 8 -> 4)" in lines[0]
@@ -217,7 +201,7 @@ def test_finished_run_reused_with_another_config_is_refused(trained, tmp_path, m
     assert (run / "metrics.json").read_text() == before and not (run / "failed.json").exists()
     # .hydra/ still describes the run that wrote metrics.json, not the refused command
     assert {p.name: p.read_text() for p in (run / ".hydra").glob("*.yaml")} == hydra_before
-    code, err = _main("train.py", TINY_RUN, run, monkeypatch, capsys)  # the same config: skipped
+    code, err = run_main("train.py", TINY_RUN, run, monkeypatch, capsys)  # the same config: skipped
     assert code == 0 and "skipped" in (run / "train.log").read_text(), err[-3000:]
     assert (run / "metrics.json").read_text() == before
 
@@ -225,7 +209,7 @@ def test_finished_run_reused_with_another_config_is_refused(trained, tmp_path, m
 def test_evaluate_data_overrides_apply_on_top_of_the_checkpoint(trained, tmp_path, monkeypatch, capsys):
     best = trained / "checkpoints" / "best.ckpt"
     run = tmp_path / "eval"
-    code, err = _main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.num_workers=0",
+    code, err = run_main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.num_workers=0",
                                       "test.baselines=false"], run, monkeypatch, capsys)
     assert code == 0, err[-3000:]
     metrics = json.loads((run / "metrics.json").read_text())
@@ -250,15 +234,15 @@ def test_evaluation_config_merges_data_overrides(trained, tmp_path):
 
 def test_added_key_with_a_typo_is_refused(tmp_path, monkeypatch, capsys):
     run = tmp_path / "run"
-    _refused(_main("train.py", [*TINY_RUN, "+optim.backbone_lrr=0.5"], run, monkeypatch, capsys),
+    _refused(run_main("train.py", [*TINY_RUN, "+optim.backbone_lrr=0.5"], run, monkeypatch, capsys),
              r"\+optim\.backbone_lrr=0\.5 adds a key that nothing reads \(did you mean optim\.backbone_lr\?\)", run)
-    _refused(_main("train.py", [*TINY_RUN, "+trainer.limit_train_batchez=2"], run, monkeypatch, capsys),
+    _refused(run_main("train.py", [*TINY_RUN, "+trainer.limit_train_batchez=2"], run, monkeypatch, capsys),
              r"limit_train_batchez.*did you mean trainer\.limit_train_batches", run)
 
 
 def test_zero_training_steps_are_refused(tmp_path, monkeypatch, capsys):
     run = tmp_path / "run"
-    _refused(_main("train.py", [*TINY_RUN, "trainer.max_steps=0"], run, monkeypatch, capsys),
+    _refused(run_main("train.py", [*TINY_RUN, "trainer.max_steps=0"], run, monkeypatch, capsys),
              r"trainer\.max_steps=0 trains nothing.*zero_shot=true", run)
 
 
@@ -269,10 +253,10 @@ def test_damaged_checkpoints_are_named(trained, tmp_path, monkeypatch, capsys):
     empty.write_bytes(b"")
     run = tmp_path / "eval"
     for path, what in ((cut, "cannot be read, the file is truncated or damaged"), (empty, "the checkpoint file is empty")):
-        _refused(_main("evaluate.py", [f"ckpt_path={path}", "trainer=cpu", "logger=none"], run, monkeypatch, capsys),
+        _refused(run_main("evaluate.py", [f"ckpt_path={path}", "trainer=cpu", "logger=none"], run, monkeypatch, capsys),
                  rf"ckpt_path={re.escape(str(path))}: {what}", run)
     run = tmp_path / "run"
-    _refused(_main("train.py", [*TINY_RUN, f"init_ckpt={cut}"], run, monkeypatch, capsys),
+    _refused(run_main("train.py", [*TINY_RUN, f"init_ckpt={cut}"], run, monkeypatch, capsys),
              rf"init_ckpt={re.escape(str(cut))}: cannot be read", run)
 
 
@@ -280,7 +264,7 @@ def test_damaged_last_checkpoint_falls_back_or_says_how_to_restart(trained, tmp_
     run = _copy_run(trained, tmp_path, finished=False)
     last = run / "checkpoints" / "last.ckpt"
     last.write_bytes(last.read_bytes()[:1000])
-    code, err = _main("train.py", [*TINY_RUN, "resume=true"], run, monkeypatch, capsys)
+    code, err = run_main("train.py", [*TINY_RUN, "resume=true"], run, monkeypatch, capsys)
     assert code == 0, err[-3000:]
     log = (run / "train.log").read_text()
     assert "resuming from best.ckpt instead of the damaged last.ckpt" in log and (run / "metrics.json").is_file()
@@ -288,9 +272,9 @@ def test_damaged_last_checkpoint_falls_back_or_says_how_to_restart(trained, tmp_
     other = _copy_run(trained, tmp_path / "other", finished=False)
     for p in (other / "checkpoints").glob("*.ckpt"):
         p.write_bytes(b"")
-    _refused(_main("train.py", [*TINY_RUN, "resume=true"], other, monkeypatch, capsys),
+    _refused(run_main("train.py", [*TINY_RUN, "resume=true"], other, monkeypatch, capsys),
              r"resume=.*last\.ckpt: the checkpoint file is empty.*no other checkpoint .* force=true", other)
-    code, err = _main("train.py", [*TINY_RUN, "resume=true", "force=true"], other, monkeypatch, capsys)
+    code, err = run_main("train.py", [*TINY_RUN, "resume=true", "force=true"], other, monkeypatch, capsys)
     assert code == 0 and (other / "metrics.json").is_file(), err[-3000:]
 
 
@@ -324,9 +308,9 @@ def _sys_is_read_only() -> bool:
 @pytest.mark.skipif(not _sys_is_read_only(), reason="needs a directory this user cannot write (/sys)")
 def test_unwritable_run_or_cache_directory_is_named(tmp_path, monkeypatch, capsys):
     run = tmp_path / "run"
-    _refused(_main("train.py", [*TINY_RUN, "data.cache_dir=/sys/geo_transfer_cache"], run, monkeypatch, capsys),
+    _refused(run_main("train.py", [*TINY_RUN, "data.cache_dir=/sys/geo_transfer_cache"], run, monkeypatch, capsys),
              r"data\.cache_dir=/sys/geo_transfer_cache cannot be written", run)
-    _refused(_main("train.py", TINY_RUN, Path("/sys/geo_transfer_run"), monkeypatch, capsys),
+    _refused(run_main("train.py", TINY_RUN, Path("/sys/geo_transfer_run"), monkeypatch, capsys),
              r"hydra\.run\.dir=/sys/geo_transfer_run cannot be written", Path("/sys/geo_transfer_run"))
 
 
@@ -340,7 +324,7 @@ def test_unwritable_run_or_cache_directory_is_named(tmp_path, monkeypatch, capsy
 def test_bad_values_are_named_before_any_data_is_read(tmp_path, monkeypatch, capsys, override, pattern):
     run = tmp_path / "run"
     args = [*FAST_COMMON, *override.split()] if override.startswith("task=") else [*TINY_RUN, override]
-    _refused(_main("train.py", args, run, monkeypatch, capsys), pattern, run)
+    _refused(run_main("train.py", args, run, monkeypatch, capsys), pattern, run)
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())  # nothing was read
 
 
@@ -353,7 +337,7 @@ def test_a_bug_shows_its_traceback_and_does_not_exit_2(tmp_path, monkeypatch, ca
 
     monkeypatch.setattr(prepare, "check_required", bug)
     run = tmp_path / "run"
-    code, err = _main("train.py", TINY_RUN, run, monkeypatch, capsys)
+    code, err = run_main("train.py", TINY_RUN, run, monkeypatch, capsys)
     assert code == 1 and "Traceback (most recent call last)" in err and "KeyError: 'F'" in err, err[-3000:]
     assert not any(line.startswith("error:") for line in err.splitlines())
     assert not (run / "metrics.json").exists()
@@ -368,7 +352,7 @@ def test_pickled_checkpoint_gets_a_project_message(tmp_path, monkeypatch, capsys
     path = tmp_path / "pickled.ckpt"
     torch.save({"geo_transfer_config": {}, "state_dict": {}, "args": argparse.Namespace(lr=1)}, path)
     run = tmp_path / "eval"
-    line = _refused(_main("evaluate.py", [f"ckpt_path={path}", "trainer=cpu", "logger=none"], run, monkeypatch, capsys),
+    line = _refused(run_main("evaluate.py", [f"ckpt_path={path}", "trainer=cpu", "logger=none"], run, monkeypatch, capsys),
                     rf"ckpt_path={re.escape(str(path))}: refused, the file holds pickled Python objects", run)
     assert "weights_only=False" not in line
 
@@ -428,13 +412,15 @@ def test_interrupted_checkpoint_write_leaves_no_temporary_file(trained, tmp_path
     ("rigid", "+optim.backbone_lrr=0.5",
      r"\+optim\.backbone_lrr=0\.5 adds a key that nothing reads \(did you mean optim\.backbone_lr\?\)"),
 ], ids=["crop_size", "ranges", "task_data", "added_key_typo"])
-def test_bad_composition_exits_2_before_any_data_is_read(tmp_path, task, override, pattern):
+def test_bad_composition_exits_2_before_any_data_is_read(tmp_path, task, override, pattern, monkeypatch, capsys):
     # data.root does not exist: a run that got as far as reading data would fail on that instead.
+    # (In this process; test_cli_exits_non_zero_with_one_clear_line runs train.py in a fresh interpreter.)
     nowhere = tmp_path / "nowhere"
-    r = _cli([f"task={task}", "data=imagenette", *FAST_COMMON, f"data.root={nowhere}", *([override] if override else [])],
-             tmp_path)
-    _refused((r.returncode, r.stderr), pattern, tmp_path / "run")
-    assert "does not exist" not in r.stderr and not nowhere.exists()
+    code, err = run_main("train.py", [f"task={task}", "data=imagenette", *FAST_COMMON, f"data.root={nowhere}",
+                                   *([override] if override else [])], tmp_path / "run", monkeypatch, capsys,
+                      cache=tmp_path / "cache")
+    _refused((code, err), pattern, tmp_path / "run")
+    assert "does not exist" not in err and not nowhere.exists()
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())  # no image decoded
 
 
@@ -451,7 +437,7 @@ def test_backbone_input_size_is_a_knob_the_crop_follows(tmp_path):
 def test_evaluate_refuses_a_data_range_the_checkpoint_was_not_trained_for(trained, tmp_path, monkeypatch, capsys):
     best = trained / "checkpoints" / "best.ckpt"
     run = tmp_path / "eval"
-    _refused(_main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.max_angle_deg=45"], run,
+    _refused(run_main("evaluate.py", [f"ckpt_path={best}", "trainer=cpu", "logger=none", "data.max_angle_deg=45"], run,
                    monkeypatch, capsys),
              r"data\.max_angle_deg=45 disagrees with task\.max_angle_deg=30.*task comes from ckpt_path=.*drop data\.", run)
 
@@ -505,12 +491,14 @@ def _kitti_with(tmp_path, file: str, data: bytes):
     (lambda t: ["-m", "geo_transfer.results", f"{t}/nowhere", "--out", f"{t}/tables"],
      r"error: sweep directory .*nowhere does not exist"),
 ], ids=["kitti_root", "flyingthings_root", "calib_file", "image_file", "backbone_name", "ckpt_path", "results_dir"])
-def test_user_error_exits_2_with_one_error_line(tmp_path, command, pattern):
+def test_user_error_exits_2_with_one_error_line(tmp_path, command, pattern, monkeypatch, capsys):
+    """In this process, as the command line runs them (the scripts' ``__main__``; ``-m`` modules by name)."""
     argv = command(tmp_path)
-    hydra_app = argv[0].endswith(".py")
-    r = _run([str(ROOT / argv[0]) if hydra_app else argv[0], *argv[1:],
-              *([f"hydra.run.dir={tmp_path}/run"] if hydra_app else [])], tmp_path)
-    _refused((r.returncode, r.stderr), pattern, tmp_path / "run")
+    if argv[0].endswith(".py"):
+        result = run_main(argv[0], argv[1:], tmp_path / "run", monkeypatch, capsys, cache=tmp_path / "cache")
+    else:
+        result = run_module_main(argv[1], argv[2:], monkeypatch, capsys)
+    _refused(result, pattern, tmp_path / "run")
 
 
 def _write(path, data: bytes):

@@ -73,7 +73,9 @@ def test_a_nan_stops_the_run_naming_stage_step_and_value(tmp_path, stage, patter
 
 
 def test_a_diverged_run_exits_2_with_one_line(tmp_path, monkeypatch, capsys):
-    from test_bad_input import _main, _refused
+    from test_bad_input import _refused
+
+    from conftest import run_main as _main
 
     run = tmp_path / "run"
     _refused(_main("train.py", [*RUN, "+callbacks.poison._target_=test_nonfinite.PoisonAt",

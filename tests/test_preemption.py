@@ -112,7 +112,9 @@ def test_a_moved_run_directory_resumes_with_its_best_checkpoint(reference, tmp_p
 
 
 def test_a_moved_run_without_its_best_checkpoint_is_refused(tmp_path, monkeypatch, capsys):
-    from test_bad_input import _main, _refused
+    from test_bad_input import _refused
+
+    from conftest import run_main as _main
 
     first = _interrupted(tmp_path / "first")
     moved = tmp_path / "moved" / "run"

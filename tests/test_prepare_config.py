@@ -4,16 +4,12 @@ one ``error:`` line naming that value, not the missing data (which only a data m
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import pytest
 
 from geo_transfer.run.budget import check_budget
 from geo_transfer.run.prepare import prepare_config
 
-from conftest import FAST_RIGID, ROOT, compose
+from conftest import FAST_RIGID, compose, run_main
 
 MISSING_ROOT = "data.root=/does/not/exist"
 
@@ -25,13 +21,12 @@ MISSING_ROOT = "data.root=/does/not/exist"
     (["experiment=rigid_grid", "budget.epochs={0.5: 10}"], "error: budget.epochs entry 0: 10; expected a positive"),
     (["experiment=kitti_grid", "data.ratio=0.33"], "error: data.ratio=0.33 has no entry in the budget's epochs table"),
 ])
-def test_a_bad_budget_value_exits_2_before_any_data_is_read(tmp_path, overrides, pattern):
-    done = subprocess.run([sys.executable, str(ROOT / "train.py"), MISSING_ROOT, *overrides,
-                           f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "HF_HUB_OFFLINE": "1", "GEO_TRANSFER_CACHE": str(tmp_path / "cache")})
-    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
-    assert done.returncode == 2 and len(errors) == 1 and errors[0].startswith(pattern), done.stderr[-3000:]
-    assert "Traceback" not in done.stderr and "/does/not/exist" not in errors[0]
+def test_a_bad_budget_value_exits_2_before_any_data_is_read(tmp_path, overrides, pattern, monkeypatch, capsys):
+    code, err = run_main("train.py", [MISSING_ROOT, *overrides], tmp_path / "run", monkeypatch, capsys,
+                         cache=tmp_path / "cache")
+    errors = [line for line in err.splitlines() if line.startswith("error:")]
+    assert code == 2 and len(errors) == 1 and errors[0].startswith(pattern), err[-3000:]
+    assert "Traceback" not in err and "/does/not/exist" not in errors[0]
     assert not (tmp_path / "run" / "metrics.json").exists() and (tmp_path / "run" / "failed.json").exists()
 
 

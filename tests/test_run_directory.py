@@ -41,7 +41,9 @@ def _holder(run_dir: Path) -> subprocess.Popen:
 
 
 def test_a_second_process_in_a_run_directory_is_refused_naming_the_first(tmp_path, monkeypatch, capsys):
-    from test_bad_input import _main, _refused
+    from test_bad_input import _refused
+
+    from conftest import run_main as _main
 
     run = tmp_path / "run"
     (run / ".hydra").mkdir(parents=True)
@@ -151,7 +153,9 @@ def test_a_full_disk_is_one_line_naming_the_directory_and_the_space_needed(tmp_p
 
 
 def test_a_full_disk_stops_a_run_with_one_error_line(tmp_path, monkeypatch, capsys):
-    from test_bad_input import _main, _refused
+    from test_bad_input import _refused
+
+    from conftest import run_main as _main
 
     usage = checkpoints.shutil.disk_usage(tmp_path)
     monkeypatch.setattr(checkpoints.shutil, "disk_usage", lambda p: usage._replace(free=2**20))

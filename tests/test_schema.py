@@ -119,7 +119,9 @@ TINY = ["task=rigid", "data=sample", "backbone=tiny_resnet", "trainer=cpu", "log
 ])
 def test_a_wrong_value_exits_2_with_one_line_before_any_data_is_read(tmp_path, monkeypatch, capsys, override,
                                                                       pattern):
-    from test_bad_input import _main, _refused
+    from test_bad_input import _refused
+
+    from conftest import run_main as _main
 
     run = tmp_path / "run"
     line = _refused(_main("train.py", [*TINY, override], run, monkeypatch, capsys), pattern, run)

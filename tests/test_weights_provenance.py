@@ -125,7 +125,9 @@ def _downloaded(weights_dir, name="tiny_resnet"):
                                                        r"recorded \w+\.\.\.: same tensors, other values\)"),
 ], ids=["truncated", "foreign", "random-init"])
 def test_a_damaged_downloaded_file_stops_the_run_with_one_line(tmp_path, monkeypatch, capsys, damage, what):
-    from test_bad_input import _main, _refused
+    from test_bad_input import _refused
+
+    from conftest import run_main as _main
 
     weights = tmp_path / "weights"
     path = _downloaded(weights)
