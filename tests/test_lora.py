@@ -209,3 +209,32 @@ def test_resume_is_bit_identical(tmp_path, monkeypatch, caplog):
         resumed = train(cfg)
     assert f"resuming from {tmp_path / 'stopped' / 'run' / 'checkpoints' / 'last.ckpt'}" in caplog.text
     assert resumed["test"] == whole["test"]  # exactly: the same steps on the same batches from the same state
+
+
+def test_a_cross_domain_run_starts_from_the_function_its_source_computed(tmp_path):
+    """``init_ckpt`` from a LoRA run into a run without adapters, and into one with new adapters, and from a run
+    without adapters into a LoRA run: tested zero-shot on the same pairs, each gives its source's test numbers
+    (the adapters folded into the weights give the same outputs; new adapters start at B = 0)."""
+    from geo_transfer.run.training import train
+
+    lora_source = train(compose(LORA_RUN, tmp_path / "lora"))
+    plain_run = [o for o in LORA_RUN if not o.startswith(("finetune=", "lora."))]
+    plain_source = train(compose(plain_run, tmp_path / "plain"))
+    for source, target, name in [(lora_source, ["finetune=head"], "lora_to_head"),
+                                 (lora_source, ["finetune=lora", "lora.rank=2"], "lora_to_lora"),
+                                 (plain_source, ["finetune=lora"], "plain_to_lora")]:
+        zero_shot = train(compose([*plain_run, *target, f"init_ckpt={source['checkpoint']}", "+zero_shot=true"],
+                                  tmp_path / name))
+        assert zero_shot["test"] == pytest.approx(source["test"], rel=1e-4, abs=1e-6), name
+
+
+def test_an_init_ckpt_of_another_network_is_refused_with_the_tensors_that_differ():
+    from geo_transfer.models.lora import load_plain_state
+
+    model = torch.nn.Sequential(torch.nn.Linear(4, 3))
+    with pytest.raises(ConfigError, match=r"x.ckpt: its network differs.*1 tensors missing \(0.bias\)"):
+        load_plain_state(model, {"0.weight": torch.zeros(3, 4)}, "x.ckpt")
+    with pytest.raises(ConfigError, match=r"x.ckpt: 0.weight has shape \(3, 5\), this run's network \(3, 4\)"):
+        load_plain_state(model, {"0.weight": torch.zeros(3, 5), "0.bias": torch.zeros(3)}, "x.ckpt")
+    with pytest.raises(ConfigError, match="holds LoRA adapters"):
+        load_plain_state(model, {"0.lora_A.default.weight": torch.zeros(1, 4)}, "x.ckpt")

@@ -23,7 +23,7 @@ from geo_transfer.run.record import METRICS_FILE, FailureRecord, RecordError, Ru
 from geo_transfer.run.resume import RunPlan, prepare_run
 from geo_transfer.run.stored_config import adopt_source_model, model_config
 
-from conftest import ROOT, compose
+from conftest import FAST_RIGID, ROOT, compose
 
 # --- run names -------------------------------------------------------------------------------
 
@@ -140,6 +140,25 @@ def test_cross_domain_adopts_the_source_network(tmp_path):
         adopt_source_model(cfg, rigid)
 
 
+
+
+def test_a_completed_cross_domain_run_is_skipped_without_its_source(tmp_path):
+    """The skip plan comes before the source checkpoint is read: a finished job whose ``init_ckpt`` has since been
+    deleted returns its record; a new job with that path is refused, naming it."""
+    from geo_transfer.errors import CheckpointError
+    from geo_transfer.run.training import train
+
+    tiny = [*FAST_RIGID, "trainer.max_steps=2", "trainer.val_check_interval=2", "data.n=4", "+trainer.limit_val_batches=1",
+            "+trainer.limit_test_batches=1", "test.baselines=false"]
+    source = train(compose(tiny, tmp_path / "source"))
+    target = [*tiny, f"init_ckpt={source['checkpoint']}", "+zero_shot=true"]
+    train(compose(target, tmp_path / "target"))
+    done = json.loads((tmp_path / "target" / "run" / METRICS_FILE).read_text())
+    for ckpt in Path(source["checkpoint"]).parent.glob("*.ckpt"):
+        ckpt.unlink()
+    assert train(compose(target, tmp_path / "target")) == done  # the record as written: skipped
+    with pytest.raises(CheckpointError, match=f"init_ckpt={source['checkpoint']}"):
+        train(compose(target, tmp_path / "new"))
 
 
 def test_evaluation_takes_the_trained_model_and_init_only_the_network(tmp_path):

@@ -14,14 +14,16 @@ convolutions and the head train as with ``finetune=full``). ``B`` starts at zero
 as the pretrained one. Frozen BatchNorm layers of a CNN keep their running statistics (they stay in eval mode).
 
 :func:`merge_lora` folds the adapters into the weights (for export); the merged network gives the same outputs.
+:func:`load_plain_state` loads a network without adapters (merged, or never adapted) into one that has them or not:
+a cross-domain run (``init_ckpt``) starts from any source, whatever either run's ``finetune``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
-from torch import nn
+from torch import Tensor, nn
 
 from geo_transfer.errors import ConfigError
 
@@ -146,3 +148,39 @@ def merge_lora(backbone: nn.Module) -> int:
             setattr(owner, child, module.get_base_layer())
             merged += 1
     return merged
+
+
+def plain_name(name: str) -> str:
+    """A parameter's name in the network without adapters: peft's wrappers (``.base_layer``) removed."""
+    return name.replace(".base_layer", "")
+
+
+def load_plain_state(model: nn.Module, state: Mapping[str, Tensor], source: str) -> int:
+    """Load ``state``, a state dict without adapters, into ``model``, whose adapters (if any) keep their own
+    initialization (``B`` = 0: the adapted network starts as ``state``'s); returns how many tensors were loaded.
+
+    Args:
+        model: the network to fill; its adapted layers' weights are matched by :func:`plain_name`.
+        state: the weights (names as in the network without adapters).
+        source: what ``state`` was read from, for the message.
+
+    Raises:
+        ConfigError: ``state`` holds adapters, or the two networks' tensors differ in name or shape (the message
+            lists the first few of each).
+    """
+    if any(is_adapter_parameter(k) for k in state):
+        raise ConfigError(f"{source}: holds LoRA adapters; fold them into the weights first (merge_lora)")
+    own = {plain_name(k): k for k in model.state_dict() if not is_adapter_parameter(k)}
+    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    if missing or unexpected:
+        raise ConfigError(f"{source}: its network differs from this run's: {len(missing)} tensors missing "
+                          f"({', '.join(missing[:3]) or 'none'}), {len(unexpected)} not in this run's network "
+                          f"({', '.join(unexpected[:3]) or 'none'})")
+    shapes = model.state_dict()
+    wrong = [k for k in state if tuple(state[k].shape) != tuple(shapes[own[k]].shape)]
+    if wrong:
+        raise ConfigError(f"{source}: {wrong[0]} has shape {tuple(state[wrong[0]].shape)}, this run's network "
+                          f"{tuple(shapes[own[wrong[0]]].shape)}")
+    result = model.load_state_dict({own[k]: v for k, v in state.items()}, strict=False)
+    assert not result.unexpected_keys and all(is_adapter_parameter(k) for k in result.missing_keys)
+    return len(state)

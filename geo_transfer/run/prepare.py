@@ -56,15 +56,29 @@ class PreparedRun:
         cfg: the config the run uses, checked and changed (the same object as given, for ``fit``).
         requested: ``fit``: the resolved config as requested, before the changes: what a later run in this
             directory is compared with (:func:`geo_transfer.run.resume.prepare_run`); ``None`` for ``test``.
-        init: ``fit`` with ``init_ckpt``: that checkpoint, read once (its weights initialise the network).
+        init: ``fit`` with ``init_ckpt``: that checkpoint, read once (its weights initialise the network), after
+            :meth:`read_init`.
     """
 
     cfg: DictConfig
     requested: dict | None = None
     init: dict | None = None
 
+    def read_init(self) -> None:
+        """Read the cross-domain source checkpoint (``init_ckpt``, if any) into :attr:`init` and make ``cfg`` build
+        its network (:func:`geo_transfer.run.stored_config.adopt_source_model`, which sets ``source``).
 
-def prepare_config(cfg: DictConfig, stage: str, overrides: Sequence[str] = ()) -> PreparedRun:
+        Raises:
+            CheckpointError: ``init_ckpt`` cannot be read; ConfigError: it was trained on another task.
+        """
+        from geo_transfer.run.stored_config import CONFIG_KEY, adopt_source_model, load_checkpoint
+
+        if self.init is None and self.cfg.get("init_ckpt"):
+            self.init = load_checkpoint(self.cfg.init_ckpt, key="init_ckpt")
+            adopt_source_model(self.cfg, self.init[CONFIG_KEY])  # its network, so also its input normalization
+
+
+def prepare_config(cfg: DictConfig, stage: str, overrides: Sequence[str] = (), read_init: bool = True) -> PreparedRun:
     """Check a composed config and make every change a run makes to it, before any data is read.
 
     ``fit`` (``train.py``): :func:`check_config` (types and ranges, added keys, shared ranges, task and data, input
@@ -81,11 +95,13 @@ def prepare_config(cfg: DictConfig, stage: str, overrides: Sequence[str] = ()) -
         cfg: the composed config (``paths.output_dir`` set: the run directory).
         stage: ``fit`` or ``test``.
         overrides: the command-line overrides (``hydra.overrides.task``).
+        read_init: ``fit``: read ``init_ckpt`` now (:meth:`PreparedRun.read_init`); ``False`` leaves it to the
+            caller, e.g. until a completed run has been skipped, which needs no source checkpoint.
 
     Raises:
         ConfigError, DataError, CheckpointError: the first check that fails (the message names the key).
     """
-    from geo_transfer.run.stored_config import adopt_source_model, evaluation_config, load_checkpoint
+    from geo_transfer.run.stored_config import evaluation_config
 
     if stage not in STAGES:
         raise ValueError(f"stage={stage!r}; expected one of {', '.join(STAGES)}")
@@ -96,13 +112,10 @@ def prepare_config(cfg: DictConfig, stage: str, overrides: Sequence[str] = ()) -
     check_config(cfg, overrides)
     check_required(cfg)
     check_ddp_launch(cfg.trainer)
-    requested = OmegaConf.to_container(cfg, resolve=True)
-    init = load_checkpoint(cfg.init_ckpt, key="init_ckpt") if cfg.get("init_ckpt") else None
-    if init is not None:  # cross-domain: the source run's network, so also its input normalization
-        from geo_transfer.run.stored_config import CONFIG_KEY
-
-        adopt_source_model(cfg, init[CONFIG_KEY])
-    return PreparedRun(cfg, requested, init)
+    prepared = PreparedRun(cfg, OmegaConf.to_container(cfg, resolve=True))
+    if read_init:
+        prepared.read_init()
+    return prepared
 
 
 def check_required(cfg: DictConfig) -> None:

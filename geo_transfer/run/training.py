@@ -21,6 +21,7 @@ from typing import Any
 
 import lightning as L
 import numpy as np
+import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -28,6 +29,7 @@ from geo_transfer.baselines import baseline_names, score_baselines
 from geo_transfer.data.commands.check import check_run_data
 from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import weights_record
+from geo_transfer.models.lora import is_adapter_parameter, load_plain_state, merge_lora
 from geo_transfer.models.module import GeoTransferModule
 from geo_transfer.run import budget, resume, sweeps
 from geo_transfer.run.checkpoints import AtomicCheckpointIO, RestoreCheckpointPaths
@@ -36,7 +38,7 @@ from geo_transfer.run.lock import RunLock, is_global_zero
 from geo_transfer.run.preemption import RunInterrupted, StopOnSignal, cluster_plugins
 from geo_transfer.run.prepare import prepare_config
 from geo_transfer.run.record import FAILED_FILE, METRICS_FILE, FailureRecord, RunRecord
-from geo_transfer.run.stored_config import ConfigInCheckpoint, load_checkpoint
+from geo_transfer.run.stored_config import CONFIG_KEY, ConfigInCheckpoint, load_checkpoint, model_config
 from geo_transfer.run.tensorboard import ValPanels
 
 log = logging.getLogger(__name__)
@@ -59,6 +61,27 @@ def build_module(cfg: DictConfig, pretrained: bool | None = None) -> GeoTransfer
         lora=OmegaConf.to_container(cfg.lora, resolve=True) if cfg.get("lora") is not None else None,
         scheduler=OmegaConf.to_container(cfg.scheduler, resolve=True) if cfg.get("scheduler") is not None else None,
     )
+
+
+def source_network_state(init: dict, cfg: DictConfig) -> dict[str, Any]:
+    """The weights of a cross-domain run's source network (``init_ckpt``), without adapters: a ``finetune=lora``
+    source's adapters are folded into the weights they adapt (:func:`geo_transfer.models.lora.merge_lora`, on the
+    source network rebuilt from its stored config), so any run starts from the function the source computed, and
+    a ``finetune=lora`` run puts new adapters on top.
+
+    Args:
+        init: the source checkpoint, as read (``state_dict`` and the stored config).
+        cfg: this run's config (its paths; the network comes from the stored config).
+    """
+    state = init["state_dict"]
+    if not any(is_adapter_parameter(k) for k in state):
+        return state
+    with torch.random.fork_rng():  # building the source draws initial weights: not from this run's generator
+        source = build_module(model_config(init[CONFIG_KEY], cfg.copy(), "evaluate"), pretrained=False)
+    source.load_state_dict(state)
+    merged = merge_lora(source.backbone)
+    log.info("init_ckpt: %d LoRA adapters of the source folded into its weights", merged)
+    return source.state_dict()
 
 
 def _instantiate_all(group: DictConfig | None) -> list:
@@ -136,7 +159,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
 def _train_locked(cfg: DictConfig, out: Path, ckpt_dir: Path, stop: StopOnSignal) -> dict[str, Any]:
     try:
-        prepared = prepare_config(cfg, "fit", _overrides())
+        prepared = prepare_config(cfg, "fit", _overrides(), read_init=False)  # a completed run needs no source
     except Exception as e:
         if not (out / METRICS_FILE).exists():
             _record_failure(out, cfg, e)
@@ -151,6 +174,7 @@ def _train_locked(cfg: DictConfig, out: Path, ckpt_dir: Path, stop: StopOnSignal
              f", resuming from {plan.resume_from}" if plan.resume_from else "")
     resume.start_attempt(out)  # failed.json, interrupted.json of an earlier attempt of this run
     try:
+        prepared.read_init()  # a cross-domain run's source, before any data is read
         return _train(cfg, out, plan.resume_from, requested, guards=[stop, *run_guards()], init=prepared.init)
     except (KeyboardInterrupt, SystemExit) as e:
         # Not a failure: stopped by a signal (RunInterrupted, which wrote interrupted.json), or by submitit after
@@ -193,7 +217,7 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
     stopping = budget.budget_callbacks(cfg, dm.n_train)
     model = build_module(cfg, pretrained=False if init is not None else None)
     if init is not None:  # the source run's weights, without its optimizer state
-        model.load_state_dict(init["state_dict"])
+        load_plain_state(model, source_network_state(init, cfg), f"init_ckpt={cfg.init_ckpt}")
         log.info("initialised from %s (trained on %s)", cfg.init_ckpt, cfg.source)
     counts = model.param_counts()
     log.info("parameters: backbone %s, trainable %s, total %s", f"{counts['backbone']:,}",
