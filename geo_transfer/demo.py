@@ -95,7 +95,7 @@ class DemoTable(_hydra_callback_base()):
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
             table = demo_table(sweep_dir)
-        except DemoError as e:
+        except GeoTransferError as e:  # DemoError, and what collecting the runs raises (the sweep directory gone)
             sys.exit(report_user_error(e))
         (sweep_dir / "table.md").write_text(table + "\n")
         print("\n" + table)

@@ -93,3 +93,15 @@ def test_make_demo_prints_the_table_and_records_the_weights(tmp_path):
     assert f"| pretrained (ImageNet) | {pre['test']['shift_l2_px']:.2f} | " in table
     assert f"| random init | {rnd['test']['shift_l2_px']:.2f} | " in table
     assert f"| zero transform (baseline) | {zero['shift_l2_px']:.2f} | 1.00 |" in table
+
+
+def test_the_callback_ends_a_sweep_whose_directory_is_gone_with_one_error_line(tmp_path, capsys):
+    from omegaconf import OmegaConf
+
+    from geo_transfer.demo import DemoTable
+
+    gone = tmp_path / "gone"
+    with pytest.raises(SystemExit) as exit_:
+        DemoTable().on_multirun_end(OmegaConf.create({"hydra": {"sweep": {"dir": str(gone)}}}))
+    assert exit_.value.code == 2
+    assert f"sweep directory {gone} does not exist" in capsys.readouterr().err
