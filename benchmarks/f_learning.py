@@ -95,6 +95,10 @@ def model_predictor(model):
     return predict
 
 
+#: Where a fixed backbone's maps are kept between runs (``curve --maps-cache DIR``); None: computed per run.
+MAPS_CACHE: Path | None = None
+
+
 def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) -> tuple[list[dict], dict]:
     """Train the model of ``cfg`` for ``max(eval_steps)`` optimizer steps, scoring it after each of ``eval_steps``.
 
@@ -119,7 +123,9 @@ def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) 
     loader = pairs_loader(scored, dm.batch_size)
     references = {name: score(task, loader, make(task, dm)) for name, make in REFERENCES.items()}
     if backbone_fixed(model) and not dm.train_set.random_crop:
-        return train_and_score_cached(model, opt, dm, scored, eval_steps, log), references
+        key = json.dumps([OmegaConf.to_container(cfg.backbone, resolve=True),
+                          OmegaConf.to_container(cfg.data, resolve=True), cfg.seed, on], sort_keys=True, default=str)
+        return train_and_score_cached(model, opt, dm, scored, eval_steps, log, key), references
     train_loader = dm.train_dataloader()
     rows, step, epoch, t0, recent = [], 0, 0, time.time(), []
     targets = sorted(set(eval_steps))
@@ -180,27 +186,42 @@ def take(targets: dict, idx: torch.Tensor) -> dict:
     return {k: v[idx] for k, v in targets.items()}
 
 
-def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=print) -> list[dict]:
+def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=print, key: str | None = None
+                           ) -> list[dict]:
     """:func:`train_and_score` for a fixed backbone and deterministic training items (centre crops): the
     backbone's maps are computed once, and each step trains the encoder's convolutions and the head on them.
+    With :data:`MAPS_CACHE` set, the maps are kept there under a hash of ``key`` (the backbone and data configs)
+    and read back by the next run of the same backbone on the same pairs.
 
     The same optimization as the loop over images (the backbone is in eval mode and gets no gradient either
     way); only the order of the shuffled batches differs. Returns one row per evaluation, as
     :func:`train_and_score`.
     """
-    from geo_transfer.models.encoder import fuse
     from geo_transfer.models.losses import fundamental_loss
 
     t0 = time.time()
-    train1, train2, train_targets = backbone_maps(model, dm.train_set)
-    test1, test2, test_targets = backbone_maps(model, scored)
+    cached = None
+    if MAPS_CACHE is not None and key is not None:
+        import hashlib
+
+        cached = MAPS_CACHE / f"maps_{hashlib.sha256(key.encode()).hexdigest()[:16]}.pt"
+    if cached is not None and cached.exists():
+        train1, train2, train_targets, test1, test2, test_targets = torch.load(cached, weights_only=True)
+        log(f"  fixed backbone: maps read from {cached}")
+    else:
+        train1, train2, train_targets = backbone_maps(model, dm.train_set)
+        test1, test2, test_targets = backbone_maps(model, scored)
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_suffix(".part")
+            torch.save((train1, train2, train_targets, test1, test2, test_targets), tmp)
+            tmp.replace(cached)
     log(f"  fixed backbone: maps {tuple(train1.shape[1:])} of {len(train1)} training and {len(test1)} scored "
         f"pairs in {time.time() - t0:.1f} s")
     task, encoder, crop = model.task, model.encoder, int(dm.crop_size)
 
     def predict(a, b):
-        x = fuse(a, b, encoder.inputs)
-        return model.head(encoder.conv(x) if encoder.conv is not None else x.flatten(1))
+        return model.head(encoder.features_of_maps(a, b))
 
     @torch.no_grad()
     def evaluate() -> dict[str, float]:
@@ -480,6 +501,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--steps", nargs="+", type=int, default=[0, 100, 200, 400, 800, 1600])
     c.add_argument("--label", help="added to the runs' names (runs that differ by their overrides)")
     c.add_argument("--append", action="store_true", help="keep the rows of OUT/curve.csv not measured again")
+    c.add_argument("--maps-cache", type=Path, help="keep a fixed backbone's maps here, for the next run on them")
     for p in (o, c):
         p.add_argument("overrides", nargs="*", help="config overrides, as for train.py")
     args = parser.parse_args(argv)
@@ -490,6 +512,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.cmd == "direct":
         direct_fit(args.n, args.steps)
     else:
+        global MAPS_CACHE
+        MAPS_CACHE = args.maps_cache
         curve(args.out, args.backbones, args.sizes, args.steps, args.overrides, args.label, args.append)
     return 0
 

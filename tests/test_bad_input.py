@@ -74,7 +74,7 @@ def test_n_larger_than_available(tmp_path):
 
 
 def test_unknown_mode_lists_choices(tmp_path):
-    _fails([*FAST_RIGID, "encoder.inputs=sum"], tmp_path, ValueError, r"encoder\.inputs=.sum.: expected one of both, transformed, both_hadamard, hadamard")
+    _fails([*FAST_RIGID, "encoder.inputs=sum"], tmp_path, ValueError, r"encoder\.inputs=.sum.: expected one of both, transformed, both_hadamard, hadamard, correlation")
 
 
 def test_cls_features_with_a_cnn(tmp_path):

@@ -38,8 +38,27 @@ def test_fusion_modes():
     torch.testing.assert_close(fuse(a, b, "transformed"), b)
     torch.testing.assert_close(fuse(a, b, "hadamard"), a * b)
     torch.testing.assert_close(fuse(a, b, "both_hadamard")[:, 8:], a * b)
-    with pytest.raises(ValueError, match="both, transformed, both_hadamard, hadamard"):
+    with pytest.raises(ValueError, match="both, transformed, both_hadamard, hadamard, correlation"):
         fuse(a, b, "sum")
+
+
+def test_correlation_by_its_definition():
+    """Rocco et al. 2017: channel i * W + j at (y, x) is the cosine of a[:, i, j] and b[:, y, x], then ReLU and
+    L2 normalization over the channels; computed here position by position."""
+    a, b = torch.randn(2, 5, 3, 4), torch.randn(2, 5, 3, 4)
+    want = torch.zeros(2, 12, 3, 4)
+    for n in range(2):
+        for i in range(3):
+            for j in range(4):
+                for y in range(3):
+                    for x in range(4):
+                        want[n, i * 4 + j, y, x] = max(0.0, float(torch.nn.functional.cosine_similarity(
+                            a[n, :, i, j], b[n, :, y, x], dim=0)))
+    want = want / want.norm(dim=1, keepdim=True)
+    torch.testing.assert_close(fuse(a, b, "correlation"), want)
+    # a map against itself: each position's strongest channel is its own
+    own = fuse(a, a, "correlation").argmax(dim=1)
+    torch.testing.assert_close(own, torch.arange(12).view(3, 4).expand(2, 3, 4))
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +71,10 @@ def backbones():
 @pytest.mark.parametrize("name", ["tiny_resnet", "tiny_vit"])
 def test_every_mode_gives_its_declared_dimension(backbones, name, inputs, features):
     bb = backbones[name]
+    if features == "cls" and inputs == "correlation":
+        with pytest.raises(ValueError, match="correlation compares positions of the two maps"):
+            PairEncoder(bb, inputs, features)
+        return
     if features == "cls" and not bb.has_cls:
         with pytest.raises(ValueError, match="encoder.features=cls needs a ViT"):
             PairEncoder(bb, inputs, features)

@@ -7,6 +7,7 @@ floor (and, on the planar scenes, below the constant F's on the same pairs). Slo
 from __future__ import annotations
 
 import importlib.util
+import json
 
 import pytest
 
@@ -91,6 +92,23 @@ def test_a_fixed_backbone_trains_on_its_maps_computed_once(f_learning, tmp_path,
     assert rows[1]["step"] == 6 and 0 < rows[1]["train_loss"] < float("inf")
     assert rows[1]["rot_err_deg"] != rows[0]["rot_err_deg"]
     assert refs["gt"]["rot_err_deg"] < 1e-3
+
+
+def test_maps_kept_between_runs_give_the_same_rows(f_learning, tmp_path, monkeypatch):
+    """``curve --maps-cache DIR``: the first run writes the fixed backbone's maps there, the next run of the same
+    backbone on the same pairs reads them back and trains to the same numbers; other pairs get maps of their own."""
+    monkeypatch.setenv("GEO_TRANSFER_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(f_learning, "MAPS_CACHE", tmp_path / "maps")
+    common = ["data=sample", "backbone=tiny_resnet", "finetune=head_conv", "++data.scene.crop=center",
+              "data.n_splits=1", "data.batch_size=4", "++data.scene.train_scenes=8", "++data.scene.val_scenes=2",
+              "++data.scene.test_scenes=4"]
+    logs = []
+    runs = [f_learning.train_and_score(f_learning.compose_config([*common, f"data.n={n}"], out=tmp_path), [0, 4],
+                                       "test", log=logs.append)[0] for n in (8, 8, 4)]
+    assert len(list((tmp_path / "maps").glob("maps_*.pt"))) == 2
+    assert sum("maps read from" in line for line in logs) == 1
+    strip = lambda rows: json.dumps([{k: v for k, v in r.items() if k != "wall_s"} for r in rows])  # noqa: E731  (NaN: equal as text)
+    assert strip(runs[1]) == strip(runs[0]) and strip(runs[2]) != strip(runs[0])
 
 
 def test_curve_rows_merge_by_run_and_list_the_constant_once_per_training_set(f_learning):

@@ -1,5 +1,5 @@
 # Fusion of the two feature maps and the features the head reads (paper defaults).
-inputs: both               # both | transformed | both_hadamard | hadamard
+inputs: both               # both | transformed | both_hadamard | hadamard | correlation (not in the paper: Rocco et al. 2017, docs/f_learning.md)
 features: conv             # conv | spatial | gap | cls (cls: ViTs only)
 conv_channels: [256, 512]  # two 3x3 convs, each BN + ReLU (paper)
 pool_kernel: 2             # location-aware max-pool window (stride = window; null = global). The authors'

@@ -3,7 +3,10 @@ feature extractor that turns the fused map into the vector the regression head r
 
 Fusion (``inputs``): ``both`` concatenates the two maps on channels (paper default),
 ``transformed`` keeps the second image's map only, ``both_hadamard`` adds their element-wise
-product to the concatenation, ``hadamard`` keeps the product only.
+product to the concatenation, ``hadamard`` keeps the product only. ``correlation`` (not in the paper; Rocco,
+Arandjelović & Sivic, "Convolutional neural network architecture for geometric matching", CVPR 2017) replaces
+them by the correlation of every position of the second map with every position of the first: what a
+geometric regression needs to read is where each part of one view lies in the other.
 
 Features (``features``): ``conv`` (paper default) applies two 3x3 convolutions (256 and 512
 channels, each with BatchNorm and ReLU) and a location-aware max-pool; ``spatial`` flattens the
@@ -21,7 +24,7 @@ from torch import Tensor, nn
 from geo_transfer.errors import ConfigError
 from geo_transfer.models.backbones import Backbone
 
-FUSIONS = ("both", "transformed", "both_hadamard", "hadamard")
+FUSIONS = ("both", "transformed", "both_hadamard", "hadamard", "correlation")
 FEATURES = ("conv", "spatial", "gap", "cls")
 
 
@@ -35,11 +38,27 @@ def fuse(a: Tensor, b: Tensor, mode: str) -> Tensor:
         return torch.cat([a, b, a * b], dim=1)
     if mode == "hadamard":
         return a * b
+    if mode == "correlation":
+        return correlation(a, b)
     raise ConfigError(f"encoder.inputs={mode!r} is unknown; choose one of {', '.join(FUSIONS)}")
 
 
-def fused_channels(d: int, mode: str) -> int:
-    """Channels after :func:`fuse` of two ``d``-channel inputs."""
+def correlation(a: Tensor, b: Tensor) -> Tensor:
+    """The global correlation of two maps ``(B, D, H, W)`` (Rocco et al. 2017, eq. 1 and their normalization):
+    ``(B, H * W, H, W)`` whose channel ``k = i * W + j`` at position ``(y, x)`` is the cosine similarity of ``a`` at
+    ``(i, j)`` and ``b`` at ``(y, x)``, then ReLU and L2 normalization over the channels at each position (a
+    position of ``b`` that matches one of ``a`` well gets one strong channel whatever the texture's contrast)."""
+    bsz, d, h, w = a.shape
+    a = F.normalize(a.flatten(2), dim=1)  # (B, D, HW)
+    b = F.normalize(b.flatten(2), dim=1)
+    corr = torch.bmm(a.transpose(1, 2), b)  # (B, HW of a, HW of b)
+    return F.normalize(F.relu(corr), dim=1).view(bsz, h * w, h, w)
+
+
+def fused_channels(d: int, mode: str, grid: tuple[int, int] = (1, 1)) -> int:
+    """Channels after :func:`fuse` of two ``d``-channel inputs on a ``grid`` ``(H, W)`` map."""
+    if mode == "correlation":
+        return grid[0] * grid[1]
     return {"both": 2 * d, "transformed": d, "both_hadamard": 3 * d, "hadamard": d}[mode]
 
 
@@ -122,6 +141,9 @@ class PairEncoder(nn.Module):
             raise ConfigError(f"encoder.inputs={inputs!r} is unknown; choose one of {', '.join(FUSIONS)}")
         if features not in FEATURES:
             raise ConfigError(f"encoder.features={features!r} is unknown; choose one of {', '.join(FEATURES)}")
+        if inputs == "correlation" and features == "cls":
+            raise ConfigError("encoder.inputs=correlation compares positions of the two maps; a CLS token has none: "
+                              "use encoder.features=conv, spatial or gap")
         if features == "cls" and not backbone.has_cls:
             raise ConfigError(
                 f"encoder.features=cls needs a ViT with a CLS token, but backbone {backbone.name!r} is a "
@@ -131,8 +153,8 @@ class PairEncoder(nn.Module):
         if backbone.family == "cnn":
             # NHWC convolutions are markedly faster on CPUs (oneDNN) and on GPU tensor cores.
             backbone.to(memory_format=torch.channels_last)
-        d = fused_channels(backbone.out_channels, inputs)
         h, w = backbone.grid_size
+        d = fused_channels(backbone.out_channels, inputs, (h, w))
         if features == "conv":
             self.conv = ConvFeatures(d, conv_channels, pool_kernel)
             self.out_dim = self.conv.out_dim(h, w)
@@ -148,7 +170,11 @@ class PairEncoder(nn.Module):
         if self.features == "cls":
             a, b = out.cls.chunk(2, dim=0)
             return fuse(a, b, self.inputs)
-        a, b = out.map.chunk(2, dim=0)
+        return self.features_of_maps(*out.map.chunk(2, dim=0))
+
+    def features_of_maps(self, a: Tensor, b: Tensor) -> Tensor:
+        """The vector the head reads, from the backbone's maps ``a`` (image 1) and ``b`` (image 2): what
+        :meth:`forward` does after the backbone (a fixed backbone's maps can be computed once and trained on)."""
         x = fuse(a, b, self.inputs)
         if self.features == "conv":
             return self.conv(x)
