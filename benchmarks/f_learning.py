@@ -207,7 +207,7 @@ def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=pr
         cached = MAPS_CACHE / f"maps_{hashlib.sha256(key.encode()).hexdigest()[:16]}.pt"
     if cached is not None and cached.exists():
         train1, train2, train_targets, test1, test2, test_targets = torch.load(cached, weights_only=True)
-        log(f"  fixed backbone: maps read from {cached}")
+        how = f"read from {cached}"
     else:
         train1, train2, train_targets = backbone_maps(model, dm.train_set)
         test1, test2, test_targets = backbone_maps(model, scored)
@@ -216,8 +216,9 @@ def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=pr
             tmp = cached.with_suffix(".part")
             torch.save((train1, train2, train_targets, test1, test2, test_targets), tmp)
             tmp.replace(cached)
+        how = f"computed in {time.time() - t0:.1f} s" + (f", kept in {cached}" if cached is not None else "")
     log(f"  fixed backbone: maps {tuple(train1.shape[1:])} of {len(train1)} training and {len(test1)} scored "
-        f"pairs in {time.time() - t0:.1f} s")
+        f"pairs {how}")
     task, encoder, crop = model.task, model.encoder, int(dm.crop_size)
 
     def predict(a, b):

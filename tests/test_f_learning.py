@@ -106,7 +106,7 @@ def test_maps_kept_between_runs_give_the_same_rows(f_learning, tmp_path, monkeyp
     runs = [f_learning.train_and_score(f_learning.compose_config([*common, f"data.n={n}"], out=tmp_path), [0, 4],
                                        "test", log=logs.append)[0] for n in (8, 8, 4)]
     assert len(list((tmp_path / "maps").glob("maps_*.pt"))) == 2
-    assert sum("maps read from" in line for line in logs) == 1
+    assert sum(" pairs read from " in line for line in logs) == 1
     strip = lambda rows: json.dumps([{k: v for k, v in r.items() if k != "wall_s"} for r in rows])  # noqa: E731  (NaN: equal as text)
     assert strip(runs[1]) == strip(runs[0]) and strip(runs[2]) != strip(runs[0])
 
