@@ -149,3 +149,13 @@ def test_image_cache_and_config_errors(tmp_path):
         PlanarSceneConfig.from_dict({"n_plane": 3})
     with pytest.raises(ValueError, match="in front of the background"):
         PlanarSceneConfig.from_dict({"depth": [3, 12]})
+
+
+def test_ranges_given_on_the_command_line_are_read_as_from_yaml():
+    """``++data.scene.focal_px=[360,640]`` reaches the data module as a ListConfig inside the composed config."""
+    from omegaconf import OmegaConf
+
+    overrides = {"focal_px": [360, 640], "depth": [3.0, 6.0], "max_rotation_deg": 15.0}
+    from_config = PlanarSceneConfig.from_dict(OmegaConf.create({"scene": overrides}).scene)
+    assert from_config == PlanarSceneConfig.from_dict(overrides)
+    assert from_config.focal_px == (360, 640) and from_config.key() == PlanarSceneConfig.from_dict(overrides).key()

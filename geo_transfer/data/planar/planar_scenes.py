@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 
 import cv2
@@ -84,7 +85,9 @@ class PlanarSceneConfig:
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise ConfigError(f"data.scene: unknown keys {unknown}; expected some of {sorted(known)}")
-        cfg = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
+        # Ranges arrive as lists (YAML) or ListConfigs (a command-line override read through the config).
+        cfg = cls(**{k: tuple(v) if isinstance(v, Sequence) and not isinstance(v, str) else v
+                     for k, v in overrides.items()})
         if cfg.crop not in ("random", "center"):
             raise ConfigError(f"data.scene.crop={cfg.crop!r}: expected 'random' or 'center'")
         if not 2 <= cfg.n_planes[0] <= cfg.n_planes[1]:
