@@ -53,6 +53,19 @@ def test_a_known_rotation_perturbation_gives_its_angle(angle):
     assert trans.max() < 1e-6  # the translation of the perturbed pose is the GT one
 
 
+@pytest.mark.parametrize("angle", [10.0, 40.0, 60.0])
+def test_a_wrong_translation_leaves_the_recovered_rotation_exact(angle):
+    """F of the pose (R, δ t): the recovered rotation is the GT one however far the epipole is off, and the
+    translation error is δ's angle. An F model's rotation error is its own, not a consequence of its epipoles."""
+    s = make_scene(batch=4, n=80, seed=7)
+    axes = torch.linalg.cross(s["t"], torch.tensor([[0.2, 1.0, -0.4]], dtype=F64).expand_as(s["t"]), dim=-1)
+    t_off = torch.stack([rotation(a, angle) @ t for a, t in zip(axes, s["t"], strict=True)])
+    F = fundamental_from_pose(s["K1"], s["K2"], s["R"], t_off)
+    rot, trans = pose_errors(F, s["K1"], s["K2"], s["R"], s["t"], s["pts1"], s["pts2"])
+    assert rot.max() < 1e-6, rot
+    assert torch.allclose(trans, torch.full_like(trans, angle), atol=1e-6), trans
+
+
 def test_recover_pose_matches_the_scene_and_differs_per_intrinsics():
     s = make_scene(batch=1, n=40, large_rotation=True, seed=11)
     R, t = recover_pose(scene_F(s)[0], s["K1"][0], s["K2"][0], s["pts1"][0], s["pts2"][0])
