@@ -122,6 +122,8 @@ def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) 
     scored = dm.train_set if on == "train" else dm.test_set
     loader = pairs_loader(scored, dm.batch_size)
     references = {name: score(task, loader, make(task, dm)) for name, make in REFERENCES.items()}
+    for name, m in references.items():  # in the log at once: a run stopped early keeps its lines
+        log(f"  {name:10s} " + "  ".join(f"{k} {m[k]:.4g}" for k in REPORTED))
     if backbone_fixed(model) and not dm.train_set.random_crop:
         key = json.dumps([OmegaConf.to_container(cfg.backbone, resolve=True),
                           OmegaConf.to_container(cfg.data, resolve=True), cfg.seed, on], sort_keys=True, default=str)

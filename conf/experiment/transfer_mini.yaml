@@ -18,8 +18,9 @@
 # re-measured since; no other budget replaces its 150 steps, because none found fits a CPU: in the learning curve
 # of docs/f_learning.md no F model (tiny_resnet end to end; Lite0 pretrained or random with its backbone fixed,
 # f_head=orthonormal, 256 or 2048 scenes, up to 500 steps) beats the constant F's test pose on these scenes. The
-# one that comes closest fuses the maps by correlation (encoder.inputs=correlation, frozen Lite0, 2048 scenes, 3000
-# steps on stored maps): translation 39.5 deg against the constant's 55.2, rotation 9.9 deg against its 5.3.
+# one that comes closest fuses the maps by correlation (encoder.inputs=correlation, frozen Lite0, on stored maps):
+# translation 34.2 deg against the constant's 55.7 (8192 scenes, 5000 steps), rotation never below the constant's
+# (6.1-12.6 deg against 4.4-5.3).
 # Read its SED as "fits the pairs' points", never as "recovers the pose"; f_head=orthonormal is the head that can
 # learn geometry (the overfit check, docs/f_learning.md).
 defaults:
