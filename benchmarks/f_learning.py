@@ -29,6 +29,7 @@ Run it under ``nice``: it uses every core it is given (on a machine shared with 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -122,8 +123,7 @@ def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) 
     scored = dm.train_set if on == "train" else dm.test_set
     loader = pairs_loader(scored, dm.batch_size)
     references = {name: score(task, loader, make(task, dm)) for name, make in REFERENCES.items()}
-    for name, m in references.items():  # in the log at once: a run stopped early keeps its lines
-        log(f"  {name:10s} " + "  ".join(f"{k} {m[k]:.4g}" for k in REPORTED))
+    print_references(references, log)  # in the log at once: a run stopped early keeps its lines
     if backbone_fixed(model) and not dm.train_set.random_crop:
         key = json.dumps([OmegaConf.to_container(cfg.backbone, resolve=True),
                           OmegaConf.to_container(cfg.data, resolve=True), cfg.seed, on], sort_keys=True, default=str)
@@ -204,8 +204,6 @@ def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=pr
     t0 = time.time()
     cached = None
     if MAPS_CACHE is not None and key is not None:
-        import hashlib
-
         cached = MAPS_CACHE / f"maps_{hashlib.sha256(key.encode()).hexdigest()[:16]}.pt"
     if cached is not None and cached.exists():
         train1, train2, train_targets, test1, test2, test_targets = torch.load(cached, weights_only=True)
@@ -215,7 +213,7 @@ def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=pr
         test1, test2, test_targets = backbone_maps(model, scored)
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cached.with_suffix(".part")
+            tmp = cached.with_name(f".{cached.name}.{os.getpid()}.tmp")  # two runs may write the same maps
             torch.save((train1, train2, train_targets, test1, test2, test_targets), tmp)
             tmp.replace(cached)
         how = f"computed in {time.time() - t0:.1f} s" + (f", kept in {cached}" if cached is not None else "")
@@ -291,9 +289,7 @@ def overfit(overrides: list[str], n: int = 8, steps: int = 300, every: int = 50,
     log(f"overfit: {n} pairs, backbone {cfg.backbone.name}, "
         f"head {cfg.task.head.parametrization}/{cfg.task.head.frame}, loss frame {cfg.task.loss.frame}, "
         f"lr {cfg.optim.lr}; scored on the training pairs")
-    rows, refs = train_and_score(cfg, list(range(0, steps + 1, every)), "train", log)
-    print_references(refs, log)
-    return rows, refs
+    return train_and_score(cfg, list(range(0, steps + 1, every)), "train", log)
 
 
 # -- loss landscape without a network ----------------------------------------------------------------------------

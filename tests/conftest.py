@@ -119,6 +119,17 @@ def planar_dm(tmp_path_factory):
     return dm
 
 
+def _exit_code_and_stderr(run, capsys):
+    """Call ``run()`` as a command line runs: ``(exit code, stderr)``, 0 when it returns without SystemExit."""
+    capsys.readouterr()
+    code = 0
+    try:
+        run()
+    except SystemExit as e:
+        code = e.code
+    return code, capsys.readouterr().err
+
+
 def run_main(script, args, run_dir, monkeypatch, capsys, cache=None):
     """Run ``script`` (train.py or evaluate.py) as the command line would, in this process (a fresh interpreter
     costs ~10 s of imports on these machines); ``(exit code, stderr)``. Outputs go to ``run_dir``, the cache to
@@ -129,13 +140,7 @@ def run_main(script, args, run_dir, monkeypatch, capsys, cache=None):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.setenv("GEO_TRANSFER_CACHE", str(cache or run_dir.parent / "cache"))
     monkeypatch.setattr(sys, "argv", [str(ROOT / script), *args, f"hydra.run.dir={run_dir}"])
-    capsys.readouterr()
-    code = 0
-    try:
-        runpy.run_path(str(ROOT / script), run_name="__main__")
-    except SystemExit as e:
-        code = e.code
-    return code, capsys.readouterr().err
+    return _exit_code_and_stderr(lambda: runpy.run_path(str(ROOT / script), run_name="__main__"), capsys)
 
 
 def run_module_main(module, args, monkeypatch, capsys):
@@ -144,10 +149,4 @@ def run_module_main(module, args, monkeypatch, capsys):
     import sys
 
     monkeypatch.setattr(sys, "argv", [module, *args])
-    capsys.readouterr()
-    code = 0
-    try:
-        runpy.run_module(module, run_name="__main__", alter_sys=True)
-    except SystemExit as e:
-        code = e.code
-    return code, capsys.readouterr().err
+    return _exit_code_and_stderr(lambda: runpy.run_module(module, run_name="__main__", alter_sys=True), capsys)

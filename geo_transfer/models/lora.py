@@ -170,13 +170,13 @@ def load_plain_state(model: nn.Module, state: Mapping[str, Tensor], source: str)
     """
     if any(is_adapter_parameter(k) for k in state):
         raise ConfigError(f"{source}: holds LoRA adapters; fold them into the weights first (merge_lora)")
-    own = {plain_name(k): k for k in model.state_dict() if not is_adapter_parameter(k)}
+    shapes = model.state_dict()
+    own = {plain_name(k): k for k in shapes if not is_adapter_parameter(k)}
     missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
     if missing or unexpected:
         raise ConfigError(f"{source}: its network differs from this run's: {len(missing)} tensors missing "
                           f"({', '.join(missing[:3]) or 'none'}), {len(unexpected)} not in this run's network "
                           f"({', '.join(unexpected[:3]) or 'none'})")
-    shapes = model.state_dict()
     wrong = [k for k in state if tuple(state[k].shape) != tuple(shapes[own[k]].shape)]
     if wrong:
         raise ConfigError(f"{source}: {wrong[0]} has shape {tuple(state[wrong[0]].shape)}, this run's network "
