@@ -51,6 +51,7 @@ import geo_transfer.run.naming  # noqa: E402,F401  (registers the config resolve
 from geo_transfer.baselines.eight_point import eight_point_predictor  # noqa: E402
 from geo_transfer.baselines.simple import constant_predictor, gt_predictor  # noqa: E402
 from geo_transfer.data.pairs.base import collate_pairs  # noqa: E402
+from geo_transfer.run.maps_cache import dataset_maps  # noqa: E402
 from geo_transfer.run.plan import CONF_DIR  # noqa: E402
 from geo_transfer.run.training import build_module  # noqa: E402
 
@@ -145,7 +146,7 @@ def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) 
         train_loader.sampler.set_epoch(epoch)
         for batch in train_loader:
             model.train()
-            loss = task.loss(model(batch["img1"], batch["img2"]), batch)["loss"]
+            loss = model.predict_and_loss(batch)[1]["loss"]
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -163,25 +164,13 @@ def backbone_fixed(model) -> bool:
     return not any(p.requires_grad for p in model.backbone.parameters())
 
 
-#: Pairs per backbone call when the maps of a fixed backbone are computed once.
-ENCODE_BATCH = 16
-
-
-@torch.no_grad()
 def backbone_maps(model, dataset) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """The fixed backbone's feature maps of every pair of ``dataset`` (both ``(N, D, h, w)``) and the pairs'
-    targets collated into one batch without the images (``F``, ``pts1``, ``pts2``, ``pts_mask``, ``K1``, ...)."""
-    model.eval()
-    maps1, maps2, items = [], [], []
-    for start in range(0, len(dataset), ENCODE_BATCH):
-        chunk = [dataset[i] for i in range(start, min(start + ENCODE_BATCH, len(dataset)))]
-        x = torch.cat([torch.stack([it["img1"] for it in chunk]), torch.stack([it["img2"] for it in chunk])])
-        a, b = model.backbone(x.contiguous(memory_format=torch.channels_last)).map.float().chunk(2)
-        maps1.append(a.contiguous())
-        maps2.append(b.contiguous())
-        items += [{k: v for k, v in it.items() if k not in ("img1", "img2")} for it in chunk]
-    targets = {k: v for k, v in collate_pairs(items).items() if k != "meta"}
-    return torch.cat(maps1), torch.cat(maps2), targets
+    targets collated into one batch without the images (``F``, ``pts1``, ``pts2``, ``pts_mask``, ``K1``, ...):
+    the maps ``train.py`` trains on with ``model.cache_maps=true`` (:func:`geo_transfer.run.maps_cache.dataset_maps`)."""
+    maps = dataset_maps(model.backbone, dataset, torch.device("cpu"))
+    targets = {k: v for k, v in collate_pairs(maps.items).items() if k != "meta"}
+    return maps.maps1, maps.maps2, targets
 
 
 def take(targets: dict, idx: torch.Tensor) -> dict:
@@ -199,8 +188,6 @@ def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=pr
     way); only the order of the shuffled batches differs. Returns one row per evaluation, as
     :func:`train_and_score`.
     """
-    from geo_transfer.models.losses import fundamental_loss
-
     t0 = time.time()
     cached = None
     if MAPS_CACHE is not None and key is not None:
@@ -219,10 +206,13 @@ def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=pr
         how = f"computed in {time.time() - t0:.1f} s" + (f", kept in {cached}" if cached is not None else "")
     log(f"  fixed backbone: maps {tuple(train1.shape[1:])} of {len(train1)} training and {len(test1)} scored "
         f"pairs {how}")
-    task, encoder, crop = model.task, model.encoder, int(dm.crop_size)
+    task, side = model.task, torch.tensor([int(dm.crop_size)])
+
+    def batch_of(maps1, maps2, targets, idx):
+        return {**take(targets, idx), "map1": maps1[idx], "map2": maps2[idx], "input_side": side}
 
     def predict(a, b):
-        return model.head(encoder.features_of_maps(a, b))
+        return model.head(model.features({"map1": a, "map2": b}))
 
     @torch.no_grad()
     def evaluate() -> dict[str, float]:
@@ -254,9 +244,7 @@ def train_and_score_cached(model, opt, dm, scored, eval_steps: list[int], log=pr
         idx = order[pos : pos + batch_size]
         pos += batch_size
         model.train()
-        b = take(train_targets, idx)
-        loss = fundamental_loss(predict(train1[idx], train2[idx]), b["F"], b["pts1"], b["pts2"], b["pts_mask"],
-                                image_size=crop, **task.loss_cfg)["loss"]
+        loss = model.predict_and_loss(batch_of(train1, train2, train_targets, idx))[1]["loss"]
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

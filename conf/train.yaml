@@ -39,6 +39,7 @@ optim:                     # the optimizer over two parameter groups, head + enc
 
 model:                     # how the network runs (not what it is: checkpoints do not depend on these)
   compile: false           # torch.compile the backbone; off: not yet measured on a GPU (benchmarks/throughput.py --compile), and each run pays the compile time again
+  cache_maps: false        # a fixed backbone's maps of every pair computed once, then the encoder convs + head train on them: the same optimization, ~10x faster on a CPU; needs finetune=head_conv|head on items equal at every epoch (centre crops, no jitter), refused otherwise (geo_transfer/run/maps_cache.py)
 
 test:
   ckpt: best               # best | last: which checkpoint is tested

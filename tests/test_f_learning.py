@@ -128,3 +128,44 @@ def test_curve_rows_merge_by_run_and_list_the_constant_once_per_training_set(f_l
     assert table.count("constant F (train n=16 of 16)") == 1 and table.count("constant F (train n=8 of 8)") == 1
     assert "| 30 |" in table and "| 10 |" not in table
     assert table.count("GT floor") == 1
+
+
+#: How far below each reference ``experiment=f_sanity``'s test errors must be, degrees (each reference's mean over
+#: the 256 test pairs has a standard error of about 0.25° for the rotation and 1.3° for the translation).
+SANITY_MARGIN_ROT_DEG, SANITY_MARGIN_T_DEG = 0.5, 3.0
+
+
+def no_rotation_error_deg(cfg) -> float:
+    """The test rotation error of predicting no rotation at all: the test pairs' mean rotation angle."""
+    import torch
+    from hydra.utils import instantiate
+
+    from geo_transfer.geometry.pose import rotation_error_deg
+
+    dm = instantiate(cfg.data)
+    dm.prepare_data()
+    dm.setup("test")
+    R = torch.stack([torch.as_tensor(dm.test_set[i]["R"]) for i in range(len(dm.test_set))]).double()
+    return float(rotation_error_deg(torch.eye(3, dtype=torch.float64).expand_as(R), R).mean())
+
+
+@pytest.mark.slow
+def test_f_sanity_beats_the_constant_f_and_no_rotation_on_new_scenes(tmp_path, monkeypatch, capsys):
+    """``python train.py experiment=f_sanity``: the test pose beats the constant F's and the uninformed "no
+    rotation" on 256 scenes it never saw, in rotation and translation (docs/f_learning.md, "f_sanity")."""
+    from conftest import compose, run_main
+
+    run = tmp_path / "run"
+    code, err = run_main("train.py", ["experiment=f_sanity"], run, monkeypatch, capsys)
+    assert code == 0, err[-3000:]
+    m = json.loads((run / "metrics.json").read_text())
+    test, constant = m["test"], m["baselines"]["constant"]
+    no_rotation = no_rotation_error_deg(compose(["experiment=f_sanity"], tmp_path / "data"))
+    with capsys.disabled():
+        print(f"\nf_sanity test: rot {test['rot_err_deg']:.3f} t {test['t_err_deg']:.3f} sed {test['sed']:.1f} "
+              f"auc@10 {test['pose_auc@10']:.4f}; constant F: rot {constant['rot_err_deg']:.3f} "
+              f"t {constant['t_err_deg']:.3f} sed {constant['sed']:.1f}; no rotation: {no_rotation:.3f}; "
+              f"wall {m['wall_time_s']:.0f} s")
+    assert test["rot_err_deg"] < min(constant["rot_err_deg"], no_rotation) - SANITY_MARGIN_ROT_DEG
+    assert test["t_err_deg"] < constant["t_err_deg"] - SANITY_MARGIN_T_DEG
+    assert test["sed"] < constant["sed"]

@@ -9,14 +9,17 @@ import torch
 
 from geo_transfer.data.pairs.fmatrix_dataset import PairRecord, crop_fundamental, pair_maps
 from geo_transfer.data.planar.planar_scenes import PlanarSceneConfig, sample_scene, scene_rng
+from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.camera import skew
 from geo_transfer.geometry.epipolar import epipolar_residual
+from geo_transfer.geometry.essential import fundamental_from_pose
 from geo_transfer.geometry.fundamental import (
     epipoles,
     hartley_matrix,
     normalize_fundamental,
     orthonormal_fundamental,
     orthonormal_parameters,
+    pose_fundamental,
     rank2_fundamental,
     to_normalized_frame,
     to_pixel_frame,
@@ -216,3 +219,35 @@ def test_loss_frames_and_signs():
     torch.testing.assert_close(out["mse"], ((P - G) ** 2).mean())
     with pytest.raises(ValueError, match="task.loss.frame='image' is unknown; choose one of normalized, pixel"):
         fundamental_loss(F, F, pts, pts, mask, frame="image", **kw)
+
+
+def test_pose_form_is_the_f_of_its_pose_and_focal_lengths():
+    """F_n of (R, t, f1, f2) mapped to pixels is K2⁻ᵀ [t]× R K1⁻¹ with the principal points at the image centre,
+    by essential.fundamental_from_pose (an independent path: explicit K, no frame change)."""
+    g = torch.Generator().manual_seed(3)
+    size, focal, n = 224, 2.0, 16
+    axis_angle = torch.randn(n, 3, generator=g, dtype=torch.float64) * 0.4
+    R = torch.linalg.matrix_exp(skew(axis_angle))
+    t = torch.randn(n, 3, generator=g, dtype=torch.float64)
+    g_f = torch.randn(n, 2, generator=g, dtype=torch.float64) * 0.3
+    params = torch.cat([R[..., :, 0], R[..., :, 1], t, g_f], dim=-1)
+    F_px = normalize_fundamental(to_pixel_frame(pose_fundamental(params, focal), size))
+    c = (size - 1) / 2  # the Hartley frame's centre, in pixels
+    f_px = focal * torch.exp(g_f) * size / 2
+    K = torch.zeros(n, 2, 3, 3, dtype=torch.float64)
+    K[..., 0, 0] = K[..., 1, 1] = f_px
+    K[..., 0, 2] = K[..., 1, 2] = c
+    K[..., 2, 2] = 1
+    F_ref = normalize_fundamental(fundamental_from_pose(K[:, 0], K[:, 1], R, t))
+    assert unsigned_distance(F_px, F_ref).max() < 1e-9
+
+
+def test_pose_head_starts_at_no_rotation_and_forward_motion():
+    head = FundamentalHead(64, hidden=(32,), parametrization="pose", frame="normalized")
+    with torch.no_grad():
+        head.mlp[-1].weight.zero_()
+    F_n = head.raw(torch.randn(4, 64))
+    expected = skew(torch.tensor([0.0, 0.0, 1.0])) / 2**0.5  # [e3]x, A cancels up to scale
+    assert unsigned_distance(F_n, expected.expand(4, 3, 3)).max() < 1e-6
+    with pytest.raises(ConfigError, match="frame=normalized"):
+        FundamentalHead(64, parametrization="pose", frame="pixel")

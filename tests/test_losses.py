@@ -92,3 +92,29 @@ def test_fundamental_loss_gradcheck():
     mask = torch.tensor([[True, True, True, False], [True, False, True, True]])
     assert torch.autograd.gradcheck(
         lambda F, p1, p2: tuple(fundamental_loss(F, F_true, p1, p2, mask).values()), (F_pred, pts1, pts2))
+
+
+def test_pose_terms_are_the_angle_and_the_direction_either_sign():
+    from geo_transfer.geometry.camera import skew
+    from geo_transfer.models.losses import pose_loss
+
+    theta = torch.tensor([0.0, 0.1, 0.5], dtype=torch.float64)
+    axis = torch.nn.functional.normalize(torch.tensor([[1.0, 2.0, 3.0]] * 3, dtype=torch.float64), dim=-1)
+    R = torch.linalg.matrix_exp(skew(axis * theta[:, None]))  # rotations by theta about one axis
+    identity = torch.eye(3, dtype=torch.float64).expand(3, 3, 3)
+    t_true = torch.tensor([[1.0, 0.0, 0.0]] * 3, dtype=torch.float64)
+    t = torch.tensor([[-2.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]], dtype=torch.float64)  # 0°, 90°, 45°
+    terms = pose_loss(R, t, identity, t_true)
+    torch.testing.assert_close(terms["rot_loss"], (2 * (1 - torch.cos(theta))).mean())
+    torch.testing.assert_close(terms["t_loss"], torch.tensor((0 + 1 + (1 - 2**-0.5)) / 3, dtype=torch.float64))
+
+
+def test_pose_weights_need_the_pose_head():
+    from geo_transfer.errors import ConfigError
+    from geo_transfer.models.tasks import FundamentalTask
+
+    with pytest.raises(ConfigError, match="parametrization=pose"):
+        FundamentalTask(head={"parametrization": "orthonormal"}, loss={"rotation": 1.0})
+    task = FundamentalTask(head={"parametrization": "pose", "frame": "normalized"},
+                           loss={"rotation": 0.0, "translation": 0.0})
+    assert not task.uses_pose and "rotation" not in task.loss_cfg

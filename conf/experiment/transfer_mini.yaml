@@ -22,7 +22,8 @@
 # translation 34.2 deg against the constant's 55.7 (8192 scenes, 5000 steps), rotation never below the constant's
 # (6.1-12.6 deg against 4.4-5.3).
 # Read its SED as "fits the pairs' points", never as "recovers the pose"; f_head=orthonormal is the head that can
-# learn geometry (the overfit check, docs/f_learning.md).
+# learn geometry (the overfit check, docs/f_learning.md). The one setting measured whose test pose beats the
+# constant F's is experiment=f_sanity (the pose head with pose terms, rotations up to 15 deg, stored maps).
 defaults:
   - rigid_grid             # the shared sweep protocol: fixed job directories, resume, budget
   - override /data: sample

@@ -287,6 +287,52 @@ def orthonormal_parameters(F: torch.Tensor) -> torch.Tensor:
     return torch.cat([U[..., :, 0], U[..., :, 1], Vh[..., 0, :], Vh[..., 1, :], phi[..., None]], dim=-1)
 
 
+#: Outputs of :func:`pose_fundamental`: 6 for the rotation, 3 for the translation, 2 log focal factors.
+POSE_PARAMS = 11
+
+
+def pose_of_parameters(params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rotation ``(..., 3, 3)`` and translation ``(..., 3)`` (not normalized) of :func:`pose_fundamental`'s
+    ``(..., 11)`` parameters: R's first two columns are the Gram–Schmidt of ``params[..., 0:3]`` and
+    ``params[..., 3:6]``, its third their cross product; t is ``params[..., 6:9]``."""
+    if params.shape[-1:] != (POSE_PARAMS,):
+        raise ValueError(f"params must be a (..., {POSE_PARAMS}) tensor, got shape {tuple(params.shape)}")
+    r1, r2 = _orthonormal_pair(params[..., 0:3], params[..., 3:6])
+    return torch.stack([r1, r2, torch.linalg.cross(r1, r2)], dim=-1), params[..., 6:9]
+
+
+def pose_fundamental(params: torch.Tensor, focal: float) -> torch.Tensor:
+    """A rank-2 F of unit Frobenius norm from a relative pose and two focal lengths, in :func:`hartley_matrix`
+    coordinates: F_n = A2⁻ᵀ [t]× R A1⁻¹ with A_i = diag(f_i, f_i, 1), the principal points at the image centre.
+
+    ``params[..., 0:6]`` are two vectors whose Gram–Schmidt gives the first two columns of R (the continuous 6D
+    representation, Zhou et al., CVPR 2019), ``params[..., 6:9]`` is t (any scale), ``params[..., 9:11]`` are
+    g1, g2 with f_i = ``focal`` · exp(g_i). Two views with a centred principal point and square pixels give every
+    F of this form: 7 numbers for F's 7 degrees of freedom (Bougnoux's focal lengths from F, ICCV 1998; an F whose
+    focal lengths, computed with centred principal points, are imaginary is not reached). The point of the form:
+    the rotation is an output of its own, R = I at ``params[..., 0:6] = (1, 0, 0, 0, 1, 0)``, so what the
+    translation's learning does to F cannot turn it, and a rotation the images do not tell stays "no rotation".
+
+    Args:
+        params: ``(..., 11)``.
+        focal: the focal length both views start from, in the frame's units (half the image side; a 224-px
+            input with a 250-px focal length is 2.23).
+
+    Returns:
+        ``(..., 3, 3)`` F_n, ‖F_n‖_F = 1 (sign not fixed: see :func:`normalize_fundamental`).
+    """
+    from geo_transfer.geometry.camera import skew
+
+    R, t = pose_of_parameters(params)
+    E = skew(t) @ R
+    inv_f = torch.exp(-params[..., 9:11]) / focal  # 1 / f_i
+    ones = torch.ones_like(inv_f[..., :1])
+    a1 = torch.cat([inv_f[..., 0:1], inv_f[..., 0:1], ones], dim=-1)  # diag(A1⁻¹)
+    a2 = torch.cat([inv_f[..., 1:2], inv_f[..., 1:2], ones], dim=-1)
+    F = a2[..., :, None] * E * a1[..., None, :]
+    return F / torch.linalg.matrix_norm(F).clamp_min(1e-12)[..., None, None]
+
+
 def epipoles(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The two epipoles of F as unit homogeneous vectors: e1 with F e1 = 0 (image 1), e2 with e2ᵀ F = 0 (image 2).
 

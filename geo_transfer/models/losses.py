@@ -91,3 +91,17 @@ def fundamental_loss(
     err = symmetric_epipolar_error(F_pred, torch.where(valid, pts1, 0.0), torch.where(valid, pts2, 0.0))
     sed = torch.where(mask, err, torch.zeros_like(err)).sum() / mask.sum().clamp_min(1)
     return {"loss": mse + alpha * huber + beta * sed, "mse": mse, "huber": huber, "sed_loss": sed}
+
+
+def pose_loss(R: Tensor, t: Tensor, R_true: Tensor, t_true: Tensor) -> dict[str, Tensor]:
+    """The pose terms of a head that predicts one (``task.head.parametrization=pose``): ``rot_loss`` =
+    mean ‖R̂ − R‖²_F / 2 = 2 (1 − cos θ) ≈ θ² (radians², θ the angle of R̂ᵀ R); ``t_loss`` = mean 1 − |cos| of the
+    angle between t̂ and t (the direction only, either sign: F fixes neither the scale nor the sign of t).
+
+    Args:
+        R, R_true: ``(B, 3, 3)`` rotations from camera 1 to camera 2.
+        t, t_true: ``(B, 3)`` translations, any scale (X2 = R X1 + t).
+    """
+    rot = ((R - R_true) ** 2).sum(dim=(-2, -1)) / 2
+    cos = (F.normalize(t, dim=-1) * F.normalize(t_true, dim=-1)).sum(-1).abs()
+    return {"rot_loss": rot.mean(), "t_loss": (1 - cos).mean()}

@@ -11,6 +11,7 @@ import logging
 from typing import Any
 
 import lightning as L
+import torch
 from torch import Tensor
 from torchmetrics import MeanMetric
 
@@ -111,6 +112,22 @@ class GeoTransferModule(L.LightningModule):
     def forward(self, img1: Tensor, img2: Tensor) -> Tensor:
         return self.head(self.encoder(img1, img2))
 
+    def features(self, batch: dict) -> Tensor:
+        """The vector the head reads, from a batch of images or of a fixed backbone's maps ``map1``, ``map2``
+        (``model.cache_maps``, :mod:`geo_transfer.run.maps_cache`): the same function either way."""
+        if "map1" in batch:
+            a, b = batch["map1"], batch["map2"]
+            if self.backbone.family == "cnn":  # the layout the backbone gives them in (Encoder.forward)
+                a, b = (m.contiguous(memory_format=torch.channels_last) for m in (a, b))
+            return self.encoder.features_of_maps(a, b)
+        return self.encoder(batch["img1"], batch["img2"])
+
+    def predict_and_loss(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
+        """The prediction for ``batch`` and the task's loss terms (with the head's pose where the loss reads it)."""
+        x = self.features(batch)
+        pred = self.head(x)
+        return pred, self.task.loss(pred, batch, pose=self.head.pose(x) if self.task.uses_pose else None)
+
     def param_counts(self) -> dict[str, int]:
         """``backbone`` (the paper's count of the pretrained tower), ``trainable`` and ``total`` of this model."""
         return {
@@ -120,16 +137,15 @@ class GeoTransferModule(L.LightningModule):
         }
 
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
-        pred = self(batch["img1"], batch["img2"])
-        losses = self.task.loss(pred, batch)
+        pred, losses = self.predict_and_loss(batch)
         bs = len(pred)
         for k, v in losses.items():
             self.log(f"train/{k}", v, batch_size=bs, prog_bar=k == "loss", on_step=True, on_epoch=False)
         return losses["loss"]
 
     def _eval_step(self, batch: dict, stage: str, metrics) -> Tensor:
-        pred = self(batch["img1"], batch["img2"])
-        loss = self.task.loss(pred, batch)["loss"]
+        pred, losses = self.predict_and_loss(batch)
+        loss = losses["loss"]
         self.task.update_metrics(metrics, pred, batch)
         mean_loss = self.val_loss if stage == "val" else self.test_loss
         mean_loss.update(loss.detach(), weight=len(pred))

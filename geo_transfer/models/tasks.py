@@ -26,7 +26,7 @@ from geo_transfer.metrics import (
     update_pose_metrics,
 )
 from geo_transfer.models.heads import FundamentalHead, RigidHead
-from geo_transfer.models.losses import fundamental_loss, rigid_loss
+from geo_transfer.models.losses import fundamental_loss, pose_loss, rigid_loss
 
 
 class RigidTask:
@@ -38,6 +38,7 @@ class RigidTask:
 
     name = "rigid"
     metric_names = ("shift_l2_px", "angle_mae_deg")
+    uses_pose = False  # the loss reads the prediction only
 
     def __init__(self, max_angle_deg: float = 30.0, max_shift_px: float = 32.0, head: dict | None = None,
                  loss: dict | None = None, **_: object) -> None:
@@ -47,7 +48,7 @@ class RigidTask:
     def make_head(self, in_dim: int, image_size: int = 224) -> nn.Module:
         return RigidHead(in_dim, **self.head_cfg)
 
-    def loss(self, pred: Tensor, batch: dict) -> dict[str, Tensor]:
+    def loss(self, pred: Tensor, batch: dict, pose: None = None) -> dict[str, Tensor]:
         return rigid_loss(pred, batch["target"], **self.loss_cfg)
 
     def make_metrics(self) -> nn.ModuleDict:
@@ -81,15 +82,40 @@ class FundamentalTask:
                  **_: object) -> None:
         self.head_cfg, self.loss_cfg = dict(head or {}), dict(loss or {})
         self.pose_metrics = bool(pose_metrics)
+        # the pose terms' weights (task.loss.rotation, task.loss.translation): the rest goes to fundamental_loss
+        self.pose_weights = {k: float(self.loss_cfg.pop(k) or 0.0) for k in ("rotation", "translation")
+                             if k in self.loss_cfg}
+        if any(self.pose_weights.values()) and self.head_cfg.get("parametrization") != "pose":
+            raise ConfigError(f"task.loss.rotation / translation weigh the pose the head predicts: they need "
+                              f"task.head.parametrization=pose (f_head=pose), got "
+                              f"{self.head_cfg.get('parametrization', 'authors')!r}")
+
+    @property
+    def uses_pose(self) -> bool:
+        """Whether the loss reads the head's pose (:meth:`FundamentalHead.pose`) besides its F."""
+        return any(self.pose_weights.values())
 
     def make_head(self, in_dim: int, image_size: int = 224) -> nn.Module:
         """The head for features of size ``in_dim`` and square inputs of side ``image_size`` pixels."""
         return FundamentalHead(in_dim, image_size=image_size, **self.head_cfg)
 
-    def loss(self, pred: Tensor, batch: dict) -> dict[str, Tensor]:
+    def loss(self, pred: Tensor, batch: dict, pose: tuple[Tensor, Tensor] | None = None) -> dict[str, Tensor]:
+        """The F terms of :func:`fundamental_loss` and, with ``task.loss.rotation`` / ``translation``, the weighted
+        :func:`pose_loss` of ``pose``, the head's ``(R, t)``, against the pair's."""
         # the input's side, for the normalized frame, from the batch itself: what the network saw
-        return fundamental_loss(pred, batch["F"], batch["pts1"], batch["pts2"], batch["pts_mask"],
-                                image_size=int(batch["img1"].shape[-1]), **self.loss_cfg)
+        side = int(batch["img1"].shape[-1]) if "img1" in batch else int(batch["input_side"][0])
+        out = fundamental_loss(pred, batch["F"], batch["pts1"], batch["pts2"], batch["pts_mask"],
+                               image_size=side, **self.loss_cfg)
+        if self.uses_pose:
+            if pose is None or "R" not in batch:
+                raise GeoTransferError("task.loss.rotation / translation: the loss needs the head's pose and the "
+                                       "pairs' R and t" + ("" if "R" in batch else " (this data set's items carry "
+                                                           "no R)"))
+            terms = pose_loss(*pose, batch["R"].to(pose[0]), batch["t"].to(pose[1]))
+            out.update(terms)
+            out["loss"] = (out["loss"] + self.pose_weights.get("rotation", 0.0) * terms["rot_loss"]
+                           + self.pose_weights.get("translation", 0.0) * terms["t_loss"])
+        return out
 
     def make_metrics(self) -> nn.ModuleDict:
         metrics = {"sed": SED(), "ad": AlgebraicDistance(), "sampson": SampsonDistance(), **pooled_metrics()}
@@ -123,9 +149,9 @@ def make_task(cfg: dict) -> RigidTask | FundamentalTask:
 
 
 #: Values a run records beside its metrics that are no :class:`~torchmetrics.Metric` object, so have no class to
-#: ask: the loss terms (``test.loss``; ``mse``, ``huber``, ``sed_loss`` in the logs) and a baseline's count of pairs
+#: ask: the loss terms (``test.loss``; ``mse``, ``huber``, ``sed_loss``, ``rot_loss``, ``t_loss`` in the logs) and a baseline's count of pairs
 #: it failed on (``failed_pairs``). All are minimized.
-MINIMIZED_KEYS = ("loss", "mse", "huber", "sed_loss", "failed_pairs")
+MINIMIZED_KEYS = ("loss", "mse", "huber", "sed_loss", "rot_loss", "t_loss", "failed_pairs")
 
 
 def _metric_classes() -> dict[str, type]:

@@ -199,6 +199,7 @@ SCHEMA: dict[str, Type] = {
     "source": nullable(text()),
     "panel_pairs": COUNT,
     "model.compile": boolean(),
+    "model.cache_maps": boolean(),
     "optim._target_": text(),
     "optim._partial_": boolean(),
     "optim.lr": LEARNING_RATE,
@@ -259,10 +260,13 @@ SCHEMA: dict[str, Type] = {
     "task.loss.alpha": LOSS_WEIGHT,
     "task.loss.beta": LOSS_WEIGHT,
     "task.loss.delta": number(gt=0, max=1e4),
-    "task.head.parametrization": choice("authors", "orthonormal"),   # conf/f_head/
+    "task.head.parametrization": choice("authors", "orthonormal", "pose"),   # conf/f_head/
     "task.head.frame": choice("pixel", "normalized"),
+    "task.head.focal": number(gt=0, max=1e3),
     "task.loss.frame": choice("pixel", "normalized"),
     "task.loss.sign": choice("fixed", "align"),
+    "task.loss.rotation": LOSS_WEIGHT,      # the pose head's terms (f_head=pose)
+    "task.loss.translation": LOSS_WEIGHT,
     "task.pose_metrics": boolean(),
     "task.monitor": text(),
     # --- data ---

@@ -35,6 +35,7 @@ from geo_transfer.run import budget, resume, sweeps
 from geo_transfer.run.checkpoints import AtomicCheckpointIO, RestoreCheckpointPaths
 from geo_transfer.run.finite import StopOnNonFinite
 from geo_transfer.run.lock import RunLock, is_global_zero
+from geo_transfer.run.maps_cache import cache_maps
 from geo_transfer.run.preemption import RunInterrupted, StopOnSignal, cluster_plugins
 from geo_transfer.run.prepare import prepare_config
 from geo_transfer.run.record import FAILED_FILE, METRICS_FILE, FailureRecord, RunRecord
@@ -219,6 +220,8 @@ def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requeste
     if init is not None:  # the source run's weights, without its optimizer state
         load_plain_state(model, source_network_state(init, cfg), f"init_ckpt={cfg.init_ckpt}")
         log.info("initialised from %s (trained on %s)", cfg.init_ckpt, cfg.source)
+    if cfg.model.get("cache_maps"):  # after the init checkpoint: the maps of the backbone that trains
+        cache_maps(cfg, model, dm)
     counts = model.param_counts()
     log.info("parameters: backbone %s, trainable %s, total %s", f"{counts['backbone']:,}",
              f"{counts['trainable']:,}", f"{counts['total']:,}")

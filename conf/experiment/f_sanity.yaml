@@ -1,0 +1,54 @@
+# @package _global_
+# Does the F model learn geometry? The smallest setting found whose TEST pose beats the constant F's and the
+# uninformed "no rotation" (docs/f_learning.md, "f_sanity"), offline on the embedded planar scenes:
+#   python train.py experiment=f_sanity
+# EfficientNet-Lite0 with its ImageNet weights (shipped in a package), fixed; the two maps fused by correlation
+# (encoder.inputs=correlation); the pose head (f_head=pose: F = A2^-T [t]x R A1^-1 from a rotation, a translation
+# and two focal lengths) trained on the normalized F terms plus the pose terms (task.loss.rotation/translation);
+# the backbone's maps computed once (model.cache_maps). None of these is the paper's: this is the check that the
+# pipeline can learn F, not a paper setting.
+# EXPECTED
+defaults:
+  - override /data: sample
+  - override /task: fmatrix
+  - override /f_head: pose
+  - override /backbone: efficientnet_lite0
+  - override /trainer: cpu
+  - override /logger: tensorboard
+  - override /protocol: ours       # deterministic centre-crop evaluation, one test pass
+  - _self_
+
+seed: 0
+finetune: head_conv        # the backbone fixed; the encoder's two convolutions and the head train
+backbone:
+  pretrained: true
+model:
+  cache_maps: true         # the fixed backbone's maps of every pair once (~6 min), then ~0.3 s a step
+encoder:
+  inputs: correlation      # Rocco et al.'s correlation of the two 7 x 7 maps, 49 channels (not the paper's)
+optim:
+  lr: 1.0e-4               # paper
+task:
+  loss:
+    rotation: 100.0        # ~ 100 x angle^2 (rad^2): a 4-degree error weighs ~0.5, as a 45-degree translation error
+    translation: 1.0
+budget:
+  mode: steps
+data:
+  n: null                  # the whole pool
+  n_splits: 1
+  batch_size: 32
+  num_workers: 0           # the items are stored maps: nothing for a worker to do
+  scene:
+    crop: center           # deterministic items, so their maps can be stored
+    train_scenes: 4096
+    val_scenes: 32
+    test_scenes: 256       # a mean over 256 pairs: standard error ~0.25 deg for the rotation, ~1.3 for the translation
+    max_rotation_deg: 15   # the default's 8 move a view by under one 32-px cell of the 7 x 7 map (docs/f_learning.md)
+trainer:
+  max_steps: 1000
+  val_check_interval: 250
+  enable_progress_bar: false
+test:
+  ckpt: last               # the model after max_steps (a 32-pair val set does not pick better)
+panel_pairs: 0             # the panels draw images; the run trains on maps
