@@ -51,7 +51,7 @@ import geo_transfer.run.naming  # noqa: E402,F401  (registers the config resolve
 from geo_transfer.baselines.eight_point import eight_point_predictor  # noqa: E402
 from geo_transfer.baselines.simple import constant_predictor, gt_predictor  # noqa: E402
 from geo_transfer.data.pairs.base import collate_pairs  # noqa: E402
-from geo_transfer.run.maps_cache import dataset_maps  # noqa: E402
+from geo_transfer.run.maps_cache import cache_problems, dataset_maps  # noqa: E402
 from geo_transfer.run.plan import CONF_DIR  # noqa: E402
 from geo_transfer.run.training import build_module  # noqa: E402
 
@@ -125,7 +125,7 @@ def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) 
     loader = pairs_loader(scored, dm.batch_size)
     references = {name: score(task, loader, make(task, dm)) for name, make in REFERENCES.items()}
     print_references(references, log)  # in the log at once: a run stopped early keeps its lines
-    if backbone_fixed(model) and not dm.train_set.random_crop:
+    if not cache_problems(cfg, model, dm):  # a fixed backbone on items equal at every epoch: train on its maps
         key = json.dumps([OmegaConf.to_container(cfg.backbone, resolve=True),
                           OmegaConf.to_container(cfg.data, resolve=True), cfg.seed, on], sort_keys=True, default=str)
         return train_and_score_cached(model, opt, dm, scored, eval_steps, log, key), references
@@ -157,11 +157,6 @@ def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) 
         else:
             epoch += 1
     return rows, references
-
-
-def backbone_fixed(model) -> bool:
-    """Whether no backbone parameter trains (``finetune=head_conv|head`` or ``backbone.frozen=true``)."""
-    return not any(p.requires_grad for p in model.backbone.parameters())
 
 
 def backbone_maps(model, dataset) -> tuple[torch.Tensor, torch.Tensor, dict]:
