@@ -7,7 +7,14 @@
 # and two focal lengths) trained on the normalized F terms plus the pose terms (task.loss.rotation/translation);
 # the backbone's maps computed once (model.cache_maps). None of these is the paper's: this is the check that the
 # pipeline can learn F, not a paper setting.
-# EXPECTED
+# Expected (measured by tests/test_f_learning.py test_f_sanity..., on the 256 test scenes, the last checkpoint):
+#   f_sanity     rot. 6.36 deg  transl. 50.4 deg  SED 405 px^2    AUC@10 0.004
+#   constant F   rot. 10.20     transl. 56.1      SED 3,640       AUC@10 0.004
+#   no rotation  rot. 7.69 (the test pairs' mean angle: what R_hat = I scores)
+# i.e. rotation and translation are read from images never seen, clearly better than either uninformed guess, far from the
+# eight-point algorithm on the GT points (2e-6 deg). 46 min measured on 2 cores shared with three other jobs (the
+# maps 1034 s of it); about 15 min expected on 2 idle cores. With the default 8-degree rotations nothing measured
+# reads the rotation better than "no rotation" by more than its standard error (docs/f_learning.md).
 defaults:
   - override /data: sample
   - override /task: fmatrix
@@ -23,7 +30,7 @@ finetune: head_conv        # the backbone fixed; the encoder's two convolutions 
 backbone:
   pretrained: true
 model:
-  cache_maps: true         # the fixed backbone's maps of every pair once (~6 min), then ~0.3 s a step
+  cache_maps: true         # the fixed backbone's maps of every pair once, then ~0.3 s a step on a CPU
 encoder:
   inputs: correlation      # Rocco et al.'s correlation of the two 7 x 7 maps, 49 channels (not the paper's)
 optim:
