@@ -117,23 +117,30 @@ class FundamentalHead(nn.Module):
 
     def raw(self, x: Tensor) -> Tensor:
         """``(B, 3, 3)`` F in the head's frame, before the frame change and normalization."""
-        p = self.mlp(x)
+        return self._raw_of(self.mlp(x))
+
+    def _raw_of(self, p: Tensor) -> Tensor:
         if self.parametrization == "orthonormal":
             return orthonormal_fundamental(p)
         if self.parametrization == "pose":
             return pose_fundamental(p, self.focal)
         return rank2_fundamental(p)
 
-    def pose(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """``parametrization=pose`` only: the rotation ``(B, 3, 3)`` and translation ``(B, 3)`` the head's F is
-        built from (the loss's pose terms, ``task.loss.rotation`` / ``translation``, compare them with the pair's)."""
+    def with_pose(self, x: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        """``parametrization=pose`` only: :meth:`forward`'s F and the rotation ``(B, 3, 3)`` and translation
+        ``(B, 3)`` it is built from, from one pass of the MLP (the loss's pose terms, ``task.loss.rotation`` /
+        ``translation``, compare them with the pair's)."""
         if self.parametrization != "pose":
             raise ConfigError(f"the pose of the head's F: task.head.parametrization=pose only, not "
                               f"{self.parametrization!r}")
-        return pose_of_parameters(self.mlp(x))
+        p = self.mlp(x)
+        return self._finish(self._raw_of(p)), pose_of_parameters(p)
 
     def forward(self, x: Tensor) -> Tensor:
-        F = self.raw(x)
+        return self._finish(self.raw(x))
+
+    def _finish(self, F: Tensor) -> Tensor:
+        """F of the head's frame -> unit-norm F in pixels of the input, fixed sign."""
         if self.frame == "normalized":
             F = to_pixel_frame(F, self.image_size)
         return normalize_fundamental(F)

@@ -125,8 +125,8 @@ class GeoTransferModule(L.LightningModule):
     def predict_and_loss(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
         """The prediction for ``batch`` and the task's loss terms (with the head's pose where the loss reads it)."""
         x = self.features(batch)
-        pred = self.head(x)
-        return pred, self.task.loss(pred, batch, pose=self.head.pose(x) if self.task.uses_pose else None)
+        pred, pose = self.head.with_pose(x) if self.task.uses_pose else (self.head(x), None)
+        return pred, self.task.loss(pred, batch, pose=pose)
 
     def param_counts(self) -> dict[str, int]:
         """``backbone`` (the paper's count of the pretrained tower), ``trainable`` and ``total`` of this model."""

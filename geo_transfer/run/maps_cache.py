@@ -26,8 +26,6 @@ log = logging.getLogger(__name__)
 
 #: Pairs per backbone call while the maps are computed.
 ENCODE_BATCH = 16
-#: Keys of the maps in a cached item and batch (the images' place).
-MAP_KEYS = ("map1", "map2")
 
 
 class PairMaps(Dataset):
@@ -109,15 +107,12 @@ def dataset_maps(backbone, dataset, device: torch.device) -> PairMaps:
     return PairMaps(dataset, torch.cat(maps1).contiguous(), torch.cat(maps2).contiguous(), items, int(x.shape[-1]))
 
 
-def cache_maps(cfg, model, dm) -> dict[str, Any]:
+def cache_maps(cfg, model, dm) -> None:
     """Replace ``dm``'s training, validation and test sets by :class:`PairMaps` of the model's fixed backbone.
 
     Raises:
         ConfigError: the run is not one whose maps are the same at every step (:func:`cache_problems`, every
             reason and what to set).
-
-    Returns:
-        ``{"map_shape", "pairs", "wall_s"}`` for the run's log and ``metrics.json``.
     """
     problems = cache_problems(cfg, model, dm)
     if problems:
@@ -132,8 +127,6 @@ def cache_maps(cfg, model, dm) -> dict[str, Any]:
                                                  for ds in (dm.train_set, dm.val_set, dm.test_set))
     finally:
         model.backbone.to("cpu")
-    info = {"map_shape": list(dm.train_set.maps1.shape[1:]), "wall_s": round(time.time() - t0, 1),
-            "pairs": {s: len(ds) for s, ds in (("train", dm.train_set), ("val", dm.val_set), ("test", dm.test_set))}}
+    pairs = {"train": len(dm.train_set), "val": len(dm.val_set), "test": len(dm.test_set)}
     log.info("model.cache_maps: the fixed backbone's maps %s of %s pairs computed in %.1f s",
-             tuple(info["map_shape"]), info["pairs"], info["wall_s"])
-    return info
+             tuple(dm.train_set.maps1.shape[1:]), pairs, time.time() - t0)
