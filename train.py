@@ -12,7 +12,7 @@ os.environ.setdefault("GEO_TRANSFER_ROOT", str(Path(__file__).resolve().parent))
 import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
-from geo_transfer.run.cli import run_main  # noqa: E402
+from geo_transfer.run.cli import hydra_command, run_main  # noqa: E402
 from geo_transfer.run.training import train  # noqa: E402
 
 
@@ -22,4 +22,4 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
-    main()
+    hydra_command(main)

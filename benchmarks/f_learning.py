@@ -51,7 +51,7 @@ import geo_transfer.run.naming  # noqa: E402,F401  (registers the config resolve
 from geo_transfer.baselines.eight_point import eight_point_predictor  # noqa: E402
 from geo_transfer.baselines.simple import constant_predictor, gt_predictor  # noqa: E402
 from geo_transfer.data.pairs.base import collate_pairs  # noqa: E402
-from geo_transfer.run.maps_cache import cache_problems, dataset_maps  # noqa: E402
+from geo_transfer.run.maps_cache import PairMaps, cache_problems, compute_maps  # noqa: E402
 from geo_transfer.run.plan import CONF_DIR  # noqa: E402
 from geo_transfer.run.training import build_module  # noqa: E402
 
@@ -162,10 +162,14 @@ def train_and_score(cfg: DictConfig, eval_steps: list[int], on: str, log=print) 
 def backbone_maps(model, dataset) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """The fixed backbone's feature maps of every pair of ``dataset`` (both ``(N, D, h, w)``) and the pairs'
     targets collated into one batch without the images (``F``, ``pts1``, ``pts2``, ``pts_mask``, ``K1``, ...):
-    the maps ``train.py`` trains on with ``model.cache_maps=true`` (:func:`geo_transfer.run.maps_cache.dataset_maps`)."""
-    maps = dataset_maps(model.backbone, dataset, torch.device("cpu"))
+    the maps ``train.py`` trains on with ``model.cache_maps=true`` (:func:`geo_transfer.run.maps_cache.compute_maps`, float32)."""
+    was_training = model.backbone.training
+    model.backbone.eval()
+    with torch.no_grad():
+        maps = PairMaps(dataset, *compute_maps(model.backbone, dataset, torch.device("cpu"), "float32", "maps"))
+    model.backbone.train(was_training)
     targets = {k: v for k, v in collate_pairs(maps.items).items() if k != "meta"}
-    return maps.maps1, maps.maps2, targets
+    return maps.views(0), maps.views(1), targets
 
 
 def take(targets: dict, idx: torch.Tensor) -> dict:

@@ -14,6 +14,7 @@ defaults:
   - logger: tensorboard
   - hydra: default
   - protocol: authors      # authors (the paper, and the authors' code where it is silent) | ours; docs/protocol.md
+  - mini_task: null        # rigid | fmatrix: a task with the settings that let it train on stored maps on a CPU, over the groups above (conf/mini_task/, experiment=vit_vs_cnn_mini)
   - experiment: null
   - optional local: default   # conf/local/default.yaml (untracked): machine-specific paths
 
@@ -39,7 +40,8 @@ optim:                     # the optimizer over two parameter groups, head + enc
 
 model:                     # how the network runs (not what it is: checkpoints do not depend on these)
   compile: false           # torch.compile the backbone; off: not yet measured on a GPU (benchmarks/throughput.py --compile), and each run pays the compile time again
-  cache_maps: false        # a fixed backbone's maps of every pair computed once, then the encoder convs + head train on them: the same optimization, ~10x faster on a CPU; needs finetune=head_conv|head on items equal at every epoch (centre crops, no jitter), refused otherwise (geo_transfer/run/maps_cache.py)
+  cache_maps: false        # a fixed backbone's maps of every pair computed once, then the encoder convs + head train on them: the same optimization, ~10x faster on a CPU; needs finetune=head_conv|head on items equal at every epoch (centre crops, no jitter), refused otherwise (geo_transfer/run/maps_cache.py); stored under paths.cache_dir/maps and read by every later run on the same backbone and pairs (any seed, head, loss)
+  maps_dtype: float16      # how the stored maps are kept: float16 (half the memory; the same metrics, docs/performance.md) | float32 (bit-for-bit the maps of a run on the images)
 
 test:
   ckpt: best               # best | last: which checkpoint is tested

@@ -9,8 +9,11 @@ status 1: that is a bug to see.
 
 from __future__ import annotations
 
+import errno
+import shutil
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 #: Exit status of a command stopped by bad input (as argparse exits for bad arguments); a bug exits with 1.
 USER_ERROR_STATUS = 2
@@ -48,6 +51,27 @@ class DataKeyError(DataError, KeyError):
     mapping raises."""
 
     __str__ = BaseException.__str__  # the message as written, not KeyError's quoted repr of it
+
+
+def is_no_space(error: BaseException) -> bool:
+    """Whether ``error`` is a full disk: no space or no inode left (``ENOSPC``), or a quota reached (``EDQUOT``)."""
+    return isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
+def no_space_error(path: str | Path, what: str, need: int | None, fix: str) -> DataError:
+    """The one error of a write that found its disk full: the directory, the file (``what`` it is), the space it
+    needs (``need`` bytes, when known) and the space free there now, and ``fix``, what to do."""
+    path = Path(path)
+    try:
+        free = _size(shutil.disk_usage(path.parent).free)
+    except OSError:
+        free = "no space"
+    needs = f"it needs about {_size(need)} and {free} are free" if need is not None else f"{free} are free"
+    return DataError(f"no space left in {path.parent} for {what} {path.name}: {needs}; {fix}")
+
+
+def _size(n: int) -> str:
+    return f"{n / 2**20:.0f} MiB" if n >= 2**20 else f"{n / 2**10:.0f} KiB"
 
 
 def report_user_error(error: GeoTransferError) -> int:

@@ -15,6 +15,7 @@ from torchmetrics.utilities import dim_zero_cat
 from geo_transfer.geometry.epipolar import (
     algebraic_distance,
     algebraic_error,
+    re1_error,
     sampson_distance,
     symmetric_epipolar_distance,
     symmetric_epipolar_error,
@@ -196,7 +197,7 @@ def pooled_batch_mean(per_point: Tensor, mask: Tensor) -> Tensor:
 
 class _PooledEpipolarMetric(Metric):
     """``update(F (B, 3, 3), pts1 (B, N, 2), pts2 (B, N, 2), mask (B, N))``: mean over the points of each batch,
-    then mean over batches (``sed_pooled``, ``ad_pooled``); :class:`SED` and friends average per pair instead.
+    then mean over batches (``sed_pooled``, ``ad_pooled``, ``re1``); :class:`SED` and friends average per pair instead.
 
     The value depends on how the test pairs are batched (``data.batch_size``; under DDP each rank's batches).
     """
@@ -236,3 +237,10 @@ class AlgebraicPooled(_PooledEpipolarMetric):
     """``|x2^T F x1|`` (F Frobenius-normalized), mean over the points of a batch, then over batches."""
 
     error = staticmethod(algebraic_error)
+
+
+class RE1Pooled(_PooledEpipolarMetric):
+    """The authors' RE1 (:func:`~geo_transfer.geometry.epipolar.re1_error`, ≈ (x2ᵀ F x1)² / 2 with F of unit
+    Frobenius norm), mean over the points of a batch, then over batches: the value their not-learning check reads."""
+
+    error = staticmethod(re1_error)

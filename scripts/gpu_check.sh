@@ -110,6 +110,7 @@ part_smoke() {
   "$PY" train.py -m task=rigid,fmatrix data=sample backbone="$SMOKE_BACKBONE" backbone.pretrained=false \
     trainer="$TRAINER" trainer.max_steps="$SMOKE_STEPS" trainer.val_check_interval="$SMOKE_STEPS" \
     +trainer.limit_val_batches=2 trainer.enable_progress_bar=false data.augment_on=device data.batch_size="$BATCH" \
+    data.jitter_views=independent budget.stopping=none \
     data.num_workers="$SMOKE_WORKERS" data.test_pairs_per_image=1 +data.scene.train_scenes=$((4 * BATCH)) \
     +data.scene.val_scenes=8 +data.scene.test_scenes=8 "${tiny[@]}" logger=tensorboard sweep_name=smoke
 }

@@ -15,6 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF_DIR = ROOT / "conf"
 # The real data slices live beside the project in CI and on developer machines, never inside it.
 SHARED_DATA = Path(os.environ.get("GEO_TRANSFER_SHARED_DATA", ROOT.parent / "shared" / "data"))
+# The reference paper's LaTeX source, beside the data slices (tests/test_paper_tex.py reads its tables).
+SHARED_PAPER = Path(os.environ.get("GEO_TRANSFER_SHARED_PAPER", SHARED_DATA.parent / "paper" / "paper.tex"))
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -25,6 +27,24 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real data slices not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="module")
+def weights_dir(request, tmp_path_factory) -> Path:
+    """A folder holding the packaged weights of the test module's backbone ``NAME``, converted once per module."""
+    from geo_transfer.models.backbones.packaged import convert_packaged_weights
+
+    d = tmp_path_factory.mktemp("weights")
+    convert_packaged_weights(request.module.NAME, d)
+    return d
+
+
+@pytest.fixture(scope="session")
+def shared_paper() -> Path:
+    """The paper's LaTeX source; tests using it carry the ``paper`` marker."""
+    if not SHARED_PAPER.is_file():
+        pytest.skip(f"the paper's LaTeX source not found at {SHARED_PAPER}")
+    return SHARED_PAPER
 
 
 def slurm_unavailable() -> str | None:
@@ -52,12 +72,14 @@ def pytest_collection_modifyitems(config, items):
     if reason:
         for item in slurm_items:
             item.add_marker(pytest.mark.skip(reason=reason))
-    if SHARED_DATA.is_dir():
-        return
-    skip = pytest.mark.skip(reason=f"real data slices not found at {SHARED_DATA}")
+    absent = [(marker, pytest.mark.skip(reason=f"{what} not found at {path}"))
+              for marker, what, path, present in (
+                  ("realdata", "real data slices", SHARED_DATA, SHARED_DATA.is_dir()),
+                  ("paper", "the paper's LaTeX source", SHARED_PAPER, SHARED_PAPER.is_file())) if not present]
     for item in items:
-        if "realdata" in item.keywords:
-            item.add_marker(skip)
+        for marker, skip in absent:
+            if item.get_closest_marker(marker):
+                item.add_marker(skip)
 
 
 os.environ.setdefault("GEO_TRANSFER_ROOT", str(ROOT))

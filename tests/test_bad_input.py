@@ -12,7 +12,7 @@ from hydra.utils import get_class
 
 from geo_transfer.data.flyingthings import sceneflow_io
 from geo_transfer.data.kitti import kitti_io
-from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
+from geo_transfer.data.kitti.kitti_io import sequence_name
 from geo_transfer.data.pairs import correspondences, images, view_pairs
 from geo_transfer.data.pairs.subsets import subset_windows
 from geo_transfer.data.planar import planar_scenes
@@ -531,7 +531,7 @@ def _write(path, data: bytes):
     pytest.param(lambda t: planar_scenes.PlanarSceneConfig.from_dict({"crop": "top"}), ConfigError,
                  r"data\.scene\.crop='top'", id="scene_crop"),
     pytest.param(lambda t: view_pairs.frame_gaps("two"), ConfigError, r"data\.frame_gap='two'", id="frame_gap"),
-    pytest.param(lambda t: KittiDataModule._sequence_name("seq0"), ConfigError, r"KITTI sequence 'seq0'",
+    pytest.param(lambda t: sequence_name("seq0"), ConfigError, r"KITTI sequence 'seq0'",
                  id="kitti_sequence"),
     pytest.param(lambda t: subset_windows([[0, 1]], 1, 0, 0, "all"), ConfigError, r"data\.subset_mode='all'",
                  id="subset_mode"),

@@ -34,9 +34,36 @@ def test_epoch_budget_sets_the_trainer(tmp_path):
     apply_budget(cfg, 300)  # 256 <= 300 < 512 in the F tables: 250 epochs, validated every 5, patience 100 epochs
     t = cfg.trainer
     assert (t.max_epochs, t.check_val_every_n_epoch, cfg.callbacks.early_stopping.patience) == (250, 5, 20)
-    steps = compose(["experiment=rigid_grid", "budget.mode=steps"], tmp_path)
+    steps = compose(["experiment=rigid_grid", "budget.mode=steps", "budget.stopping=none"], tmp_path)
     before = OmegaConf.to_container(steps.trainer)
     apply_budget(steps, 300)
-    assert OmegaConf.to_container(steps.trainer) == before  # mode=steps: trainer.max_steps as configured
+    assert OmegaConf.to_container(steps.trainer) == before  # mode=steps, no rule: trainer.max_steps as configured
     with pytest.raises(ValueError, match="budget.mode"):
         apply_budget(compose(["experiment=rigid_grid", "budget.mode=hours"], tmp_path), 300)
+
+
+def test_a_plain_run_gets_the_authors_rule_in_validation_rounds(tmp_path):
+    """A plain run (no grid, budget.mode=steps) under protocol=authors: N = max_steps // val_check_interval
+    validation rounds (3000 // 250 = 12), the Trainer may run 2 N (6000 steps), the rule of the task's study
+    (F: the kitti table's not-learning check on val/re1, ResNet's 3/5); under ours, and with budget.stopping=none,
+    max_steps as given and no rule."""
+    from geo_transfer.errors import ConfigError
+    from geo_transfer.run.budget import budget_callbacks, check_budget
+
+    cfg = compose(["task=fmatrix", "backbone=resnet152"], tmp_path)
+    apply_budget(cfg, 100)
+    assert cfg.trainer.max_steps == 6000
+    (monitor,) = budget_callbacks(cfg, 100)
+    rule = monitor.rule
+    assert (rule.num_epochs, rule.min_share, rule.stops, monitor.unit) == (12, 0.6, True, "validations")
+    assert (rule.not_learning.metric, rule.not_learning.threshold) == ("val/re1", 200.0)
+    rigid = compose(["task=rigid", "trainer.max_steps=100", "trainer.val_check_interval=30"], tmp_path)
+    apply_budget(rigid, 100)
+    (monitor,) = budget_callbacks(rigid, 100)
+    assert (rigid.trainer.max_steps, monitor.rule.num_epochs, monitor.rule.not_learning) == (200, 3, None)
+    for overrides in (["protocol=ours"], ["budget.stopping=none"]):
+        other = compose(["task=fmatrix", *overrides], tmp_path)
+        apply_budget(other, 100)
+        assert other.trainer.max_steps == 3000 and budget_callbacks(other, 100) == []
+    with pytest.raises(ConfigError, match="val_check_interval=0.5"):
+        check_budget(compose(["task=fmatrix", "trainer.val_check_interval=0.5"], tmp_path))

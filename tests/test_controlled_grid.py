@@ -18,7 +18,7 @@ from geo_transfer.results.controlled import pair_tests, plot_controlled_pairs
 from geo_transfer.run.plan import compose_jobs, format_plan, job_plan, total_steps
 
 PAIRED = [name for pair in controlled_pairs().values() for name in pair]
-KITTI_RATIOS = [0.2, 0.1, 0.05, 0.0375, 0.025, 0.015, 0.008, 0.004]
+KITTI_RATIOS = [0.2, 0.1, 0.05, 0.0375, 0.025, 0.015, 0.008, 0.004, 0.002]
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def grids() -> dict[str, list]:
 
 def test_controlled_grid_holds_the_pretraining_fixed_under_the_papers_protocol(grids):
     jobs = grids["controlled_grid"]
-    assert len(jobs) == 4 * 8 * 3
+    assert len(jobs) == 4 * 9 * 3
     cfgs = [cfg for _, cfg in jobs]
     assert sorted({c.backbone.name for c in cfgs}) == sorted(PAIRED)
     assert sorted({c.data.ratio for c in cfgs}, reverse=True) == KITTI_RATIOS
@@ -48,7 +48,7 @@ def test_controlled_grid_holds_the_pretraining_fixed_under_the_papers_protocol(g
 
 def test_adapters_grid_pairs_lora_with_the_freezing_depths(grids):
     jobs = grids["adapters_grid"]
-    assert len(jobs) == 2 * 5 * 8 * 3
+    assert len(jobs) == 2 * 5 * 9 * 3
     settings = {(c.backbone.name, c.finetune, c.backbone.freeze_blocks) for _, c in jobs}
     assert settings == {(b, "lora", 0) for b in ("clip_vitb32", "dinov3_vitb16")} | {
         (b, "full", k) for b in ("clip_vitb32", "dinov3_vitb16") for k in (0, 4, 8, 12)}
@@ -59,11 +59,11 @@ def test_adapters_grid_pairs_lora_with_the_freezing_depths(grids):
 
 def test_sweeps_plan_prints_the_jobs_and_totals(grids):
     """What `python -m geo_transfer.run.sweeps plan experiment=<grid>` prints (plan.format_plan of the same jobs)."""
-    for name, jobs, prefix in (("controlled_grid", 96, "backbone="), ("adapters_grid", 240, "adaptation=")):
+    for name, jobs, prefix in (("controlled_grid", 108, "backbone="), ("adapters_grid", 270, "adaptation=")):
         printed = format_plan([job_plan(cfg, job) for job, cfg in grids[name]])
         assert f"{jobs} jobs, " in printed and "optimizer steps in total" in printed
         assert len([line for line in printed.splitlines() if line.startswith(prefix)]) == jobs
-    assert printed.count("adaptation=lora,") == 2 * 8 * 3
+    assert printed.count("adaptation=lora,") == 2 * 9 * 3
 
 
 def _synthetic_runs(rng: np.random.Generator) -> pd.DataFrame:

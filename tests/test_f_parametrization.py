@@ -102,7 +102,7 @@ def test_head_starts_at_forward_motion_and_returns_pixels_of_the_input():
     torch.nn.init.zeros_(head.mlp[-1].weight)
     F = head(torch.randn(2, 16)).double()
     e = torch.tensor([(S - 1) / 2, (S - 1) / 2, 1.0], dtype=F64)  # the centre: e1 = e2 for pure forward motion
-    torch.testing.assert_close(F, normalize_fundamental(skew(e)).expand(2, 3, 3), atol=1e-6, rtol=0)
+    torch.testing.assert_close(F, normalize_fundamental(skew(e)).expand(2, 3, 3), atol=1e-5, rtol=0)  # float32 head
     assert torch.tensor(ORTHONORMAL_BIAS).shape == (13,)
 
 

@@ -167,7 +167,8 @@ def test_sweep_survives_a_corrupted_file_a_killed_a_stopped_and_a_diverged_job(t
     victim.write_bytes(good)  # the fix
     again = _sweep(_args(base, sweep_dir), tmp_path / "cache")
     out = again.communicate(timeout=1800)[0]
-    assert again.returncode == 0, out[-3000:]  # the diverged job's error is its record; the sweep goes on
+    # the diverged job's error is its record; the sweep goes on, then exits 2 counting it
+    assert again.returncode == 2 and "error: 1 of 6 jobs of the sweep" in out, out[-3000:]
     for seed in (0, 2):  # completed jobs are skipped, not trained again
         assert (_job(sweep_dir, seed) / "metrics.json").stat().st_mtime_ns == stamps[seed]
     assert "resuming from" in (dead / "train.log").read_text()

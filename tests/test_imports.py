@@ -161,7 +161,7 @@ def test_a_data_set_imports_the_shared_machinery_and_its_own_folder_only():
         own = ".".join(m.split(".")[:2])
         exception = own == "data.sample" and _under(t, "data.planar")
         return exception or _under(t, own, "data.pairs", "data.commands.check", "data.commands.release", "matching",
-                                   "geometry", "errors")
+                                   "geometry", "errors", "progress")
     for folder in DATASET_FOLDERS:
         assert _edges(f"geo_transfer.data.{folder}", allowed) == []
 
@@ -180,10 +180,14 @@ def test_baselines_import_no_data_set():
 
 
 def test_the_run_lifecycle_is_imported_from_above_only():
-    # run/ sits on top of models/, data/, geometry/, baselines/: they never import it. Two readers below it use one
-    # module each: results/ reads the run records (run.record, which imports no torch), and data's prepare command
-    # composes a sweep's jobs (run.plan).
-    allowed = {"geo_transfer.results": {"geo_transfer.run.record"}, "geo_transfer.data": {"geo_transfer.run.plan"}}
+    # run/ sits on top of models/, data/, geometry/, baselines/: they never import it. Two readers below it use a
+    # few modules: results/ reads the run records and the keys that name a run (run.record, run.naming: no torch),
+    # and data's prepare command composes a sweep's jobs (run.plan) and stores the maps of those that train on a
+    # fixed backbone's maps, which takes the job's network (run.maps_cache, run.training.build_module).
+    allowed = {"geo_transfer.results": {"geo_transfer.run.record", "geo_transfer.run.naming"},
+               "geo_transfer.data.commands.prepare": {"geo_transfer.run.plan", "geo_transfer.run.maps_cache",
+                                                      "geo_transfer.run.training"},  # before data: the first match
+               "geo_transfer.data": {"geo_transfer.run.plan"}}
     edges = sorted(f"{m} -> {t}" for m, targets in import_graph().items() if not m.startswith("geo_transfer.run")
                    for t in targets if t == "geo_transfer.run" or t.startswith("geo_transfer.run.")
                    if t not in next((v for k, v in allowed.items() if m == k or m.startswith(k + ".")), set()))

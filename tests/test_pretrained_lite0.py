@@ -42,13 +42,6 @@ IMAGENET_CLASSES = {
 
 
 @pytest.fixture(scope="module")
-def weights_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("weights")
-    convert_packaged_weights(NAME, d)
-    return d
-
-
-@pytest.fixture(scope="module")
 def source_state():
     return torch.load(packaged_weights_file(NAME), map_location="cpu", weights_only=True)
 

@@ -227,10 +227,11 @@ def test_f_run_reports_pooled_metrics_for_the_model_and_every_baseline(tmp_path)
     cfg = compose(["task=fmatrix", "data=sample", "backbone=tiny_vit", "trainer=cpu", "logger=none",
                    "data.batch_size=4", "data.num_workers=0", "trainer.enable_progress_bar=false", "panel_pairs=0",
                    "+data.scene.train_scenes=8", "+data.scene.val_scenes=4", "+data.scene.test_scenes=8",
-                   "trainer.max_steps=2", "trainer.val_check_interval=2", "+trainer.limit_val_batches=1"], tmp_path)
+                   "trainer.max_steps=2", "trainer.val_check_interval=2", "+trainer.limit_val_batches=1",
+                   "budget.stopping=none"], tmp_path)  # two steps: no stopping rule, no not-learning retry
     m = train(cfg)
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert on_disk["test"].keys() >= {"sed", "sed_pooled", "ad", "ad_pooled"}
+    assert on_disk["test"].keys() >= {"sed", "sed_pooled", "ad", "ad_pooled", "re1"}
     assert on_disk["baselines"]
     for name, scores in on_disk["baselines"].items():
         assert scores.keys() >= {"sed", "sed_pooled", "ad", "ad_pooled"}, name
@@ -258,6 +259,10 @@ def test_plan_of_kitti_grid(tmp_path, capsys):
     by_ratio = {j.pairs: j for j in jobs}
     assert (by_ratio[55].epochs, by_ratio[55].steps) == (100000, 100000 * 6)  # Main.py: 0.004 -> 100000, batch 8
     assert (by_ratio[908 + 932 + 160 + 552].epochs) == 4500
+    # the paper's 32-pair point, ratio 0.002 (params.py @ 6a766cfb): 9 + 9 + 8 + 8 = 34 pairs of every frame (the
+    # authors' smaller pool gives 4 x 8 = 32); 150000 epochs (ours) of 4 full batches: the 600000 steps of 0.004
+    [point] = plan(["experiment=kitti_grid", "backbone=tiny_vit", "data.ratio=0.002", "data.split=0"])
+    assert (point.pairs, point.epochs, point.steps) == (34, 150000, 150000 * 4) == (34, 150000, by_ratio[55].steps)
     ours = plan(["experiment=kitti_grid", "protocol=ours", "backbone=tiny_vit", "data.ratio=0.004", "data.split=0"])
     assert (ours[0].pairs, ours[0].epochs, ours[0].steps) == (55, 1000, 1000 * 6)  # our F table: 32 <= 55 < 64
     rates = tmp_path / "rates.json"

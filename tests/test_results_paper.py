@@ -1,9 +1,10 @@
 """The paper's own numbers beside a sweep's (``python -m geo_transfer.results SWEEP --paper``).
 
-The reference data (``geo_transfer/results/paper_tables.yaml``) is checked against a second, independent entry
-of the same numbers below: every value with the table, row and column it comes from. Tiny sweeps are written
-through :class:`geo_transfer.run.record.RunRecord`, as training writes them, with values chosen so that means, standard
-deviations, ratios and the spread flag can be worked out by hand.
+The reference data (``geo_transfer/results/paper_tables.yaml``) is compared with the paper's LaTeX source in
+tests/test_paper_tex.py; here its structure is checked, and its use. Tiny sweeps are written through
+:class:`geo_transfer.run.record.RunRecord`, as training writes them, with values chosen so that means, standard
+deviations, ratios and the spread flag can be worked out by hand. A sweep trained on the KITTI slice under
+``protocol=authors`` is compared at the end.
 """
 
 from __future__ import annotations
@@ -27,37 +28,16 @@ from geo_transfer.results.paper import (
 )
 from geo_transfer.run.record import RunRecord
 
+from conftest import compose
+
 ROOT = Path(__file__).resolve().parents[1]
 
-# Where each number comes from, entered a second time by hand: (table, row) -> value as printed.
-# tab:prev: KITTI stereo, test SED at the largest training size (2166 pairs), one SED column; one row per method.
-TAB_PREV = {
-    "CLIP-ViT-B/32": "0.19",   # row CLIP-ViT-B/32, column SED
-    "CLIP-ViT-B/16": "0.17",   # row CLIP-ViT-B/16, column SED
-    "ResNet-152": "0.43",      # row ResNet-152, column SED
-    "DINO-ViT-B/16": "0.14",   # row DINO-ViT-B/16, column SED
-    "EfficientNetV2-M": "0.24",  # row EfficientNetV2-M, column SED
-    "CLIP-RN50x4": "0.24",     # row CLIP-RN50x4, column SED
-    "CLIP-RN101": "0.26",      # row CLIP-RN101, column SED
-    "SIFT+RANSAC": "10.88",    # row SIFT+RANSAC (earlier methods), column SED
-    "DeepF": "118.66",         # row DeepF (earlier methods), column SED
-    "OA": "0.72",              # row OA (earlier methods), column SED
-    "RoMa": "0.116",           # row RoMa (earlier methods), column SED
-}
-# tab:models: one row per backbone, column "parameters" (millions).
-TAB_MODELS = {
-    "ResNet-152": "60",
-    "EfficientNetV2-M": "54.1",
-    "CLIP-RN101": "56.4",
-    "CLIP-RN50x4": "87.2",
-    "CLIP-ViT-B/32": "88.2",
-    "CLIP-ViT-B/16": "86.5",
-    "DINO-ViT-B/16": "85.8",
-}
-# tab:ablation: CLIP-ViT-B/32, rigid; rows = the encoder's inputs, columns = the features, shift (px) and angle
-# (deg) in every cell: 4 x 4 x 2 = 32 values, none entered yet.
-ABLATION_INPUTS = ("both", "transformed", "both_hadamard", "hadamard")
-ABLATION_FEATURES = ("conv", "spatial", "gap", "cls")
+# tab:ablation in the paper's order: rows = the encoder's inputs, columns = the features, shift (px) and angle (deg)
+# in every cell: 4 x 4 x 2 = 32 values.
+ABLATION_INPUTS = ("both_hadamard", "both", "transformed", "hadamard")
+ABLATION_FEATURES = ("spatial", "gap", "conv", "cls")
+# tab:prev's earlier methods, quoted from other work, and the row our 224-crop SIFT + RANSAC stands beside
+EARLIER = ["DeepF", "SIFT + RANSAC", "OA", "RoMa"]
 
 
 # --- the reference data -----------------------------------------------------------------------------------------
@@ -65,28 +45,31 @@ ABLATION_FEATURES = ("conv", "spatial", "gap", "cls")
 
 def test_reference_data_has_the_papers_cells():
     tables = load_paper_tables()
-    assert list(tables) == ["tab:prev", "tab:ablation", "tab:models"]
-    prev, ablation, models = tables.values()
-    assert len(prev.values) == 11 and len(models.values) == 7 and len(ablation.values) == 32
-    assert {v.row: v.printed for v in prev.values} == TAB_PREV
-    assert {v.row: v.printed for v in models.values} == TAB_MODELS
+    assert list(tables) == ["tab:models", "tab:prev", "tab:ablation"]  # the paper's order
+    models, prev, ablation = tables.values()
+    assert len(models.values) == 7 and len(prev.values) == 12 and len(ablation.values) == 32
+    # every value entered, every table compared with the paper's text (tests/test_paper_tex.py)
+    assert all(v.printed is not None for t in tables.values() for v in t.values)
+    assert all(t.checked and t.header for t in tables.values())
     # every value says where it stands in the paper's table
-    assert prev.values[0].where == "tab:prev, row CLIP-ViT-B/32, SED"
+    assert prev.values[0].where == "tab:prev, row DeepF, SED"
     assert [(v.row, v.column, v.metric.key) for v in ablation.values] == [
         (i, f, m) for i in ABLATION_INPUTS for f in ABLATION_FEATURES for m in ("shift", "angle")
     ]
-    assert all(v.printed is None for v in ablation.values)  # the layout only, so far
     assert ablation.rows == ("inputs", ABLATION_INPUTS) and ablation.columns == ("features", ABLATION_FEATURES)
+    assert ablation.row_labels[0] == "Original, Transformed, Hadamard" and ablation.column_labels[0] == "Spatial patches"
     # what each table is compared with: the authors' point-pooled SED, the rigid errors, the counted parameters
     assert prev.metrics["sed"].column == "test_sed_pooled"
     assert {m.column for m in ablation.metrics.values()} == {"test_shift_l2_px", "test_angle_mae_deg"}
     assert models.metrics["params"].column == "params" and models.metrics["params"].scale == 1e-6
-    assert prev.where["n_train"] == 2166 and prev.where["pairing"] == "stereo" and ablation.per_size
-    # none of these values has been compared with the paper's text yet (checking one means editing this test)
-    assert not any(t.checked for t in tables.values())
-    # earlier methods geo_transfer does not run are kept as the paper's facts, without a counterpart
-    assert [v.row for v in prev.values if not v.counterpart] == ["DeepF", "OA", "RoMa"]
-    assert [v.baseline for v in prev.values if v.baseline] == ["sift_ransac"]
+    # tab:prev selects the authors' ratio, the largest size under both protocols; the paper's pairs are printed beside
+    assert prev.where["ratio"] == 0.2 and "n_train" not in prev.where and prev.paper_n_train == 2166
+    assert prev.where["pairing"] == "stereo" and ablation.per_size
+    # earlier methods geo_transfer does not run are kept as the paper's facts, without a counterpart; the starred
+    # SIFT + RANSAC (the paper's training scheme) stands beside our baseline on the same 224 x 224 crops
+    assert [v.row for v in prev.values if not v.counterpart] == EARLIER
+    assert [(v.row, v.baseline) for v in prev.values if v.baseline] == [("SIFT + RANSAC *", "sift_ransac")]
+    assert all(v.note for v in prev.values if v.row.startswith("SIFT"))
 
 
 def test_registry_holds_the_same_parameter_counts():
@@ -132,6 +115,12 @@ def _edited_file(tmp_path: Path, edit) -> Path:
         (lambda t: t["tab:prev"]["cells"][1].update(row="CLIP-ViT-B/32"), r"a second cell at row 'CLIP-ViT-B/32'"),
         (lambda t: t["tab:prev"]["metrics"]["sed"].update(column="sed_pooled"), r"should be test_<metric> or params"),
         (lambda t: t["tab:models"].pop("provenance"), r"tab:models: missing field\(s\) provenance"),
+        (lambda t: t["tab:prev"]["cells"][3].update(sed=None), r"tab:prev, cell 4, sed: no value, but the table is "
+                                                               r"checked"),
+        (lambda t: t["tab:prev"]["where"].update(n_train=2166), r"paper_n_train should be a number of pairs"),
+        (lambda t: t["tab:ablation"]["rows"]["labels"].pop(), r"rows: 3 labels for 4 rows"),
+        (lambda t: t["tab:ablation"]["header"].pop(), r"header has 4 cells"),
+        (lambda t: t["tab:models"].update(header="Model"), r"header should be the paper's heading row"),
     ],
 )
 def test_malformed_reference_data_is_named(tmp_path, edit, message):
@@ -148,7 +137,7 @@ def test_missing_reference_file_is_a_data_error(tmp_path):
 
 # --- a tiny sweep beside the paper ------------------------------------------------------------------------------
 
-KITTI = dict(task="fmatrix", data="kitti", pairing="stereo", n_train=2166)
+KITTI = dict(task="fmatrix", data="kitti", pairing="stereo", ratio=0.2, n_train=2552)  # our pool at ratio 0.2
 RIGID = dict(task="rigid", data="imagenette", pairing=None, backbone="clip_vitb32")
 # sed_pooled per split: CLIP-ViT-B/32 0.18, 0.20, 0.22 (mean 0.20, std 0.02: 0.19 is within);
 # DINO-ViT-B/16 0.30, 0.32, 0.34 (mean 0.32, std 0.02: 0.14 is not).
@@ -182,7 +171,7 @@ def make_sweep(root: Path) -> Sweep:
     sweep.add("dino_vitb16", 0, {"sed_pooled": DINO_SED[0]}, params={"backbone": 85_798_656}, **KITTI)
     # ResNet-152 at a smaller size only; CLIP-RN101 reports the per-pair sed only (a record without sed_pooled)
     sweep.add("resnet152", 0, {"sed_pooled": 1.0}, family="cnn", params={"backbone": 60_192_808},
-              **{**KITTI, "n_train": 32})
+              **{**KITTI, "ratio": 0.004, "n_train": 55})
     sweep.add("clip_rn101", 0, {"sed": 0.3}, family="cnn", **KITTI)
     # a frozen run of CLIP-ViT-B/32 is another setting and stays out of tab:prev
     sweep.add("clip_vitb32", 0, {"sed_pooled": 9.0}, freeze_blocks=8, **KITTI)
@@ -218,30 +207,34 @@ def test_cli_prints_the_papers_values_beside_the_sweeps(tmp_path, capsys):
     assert "mean ± sample std over splits" in out and "at most std + r, r being half a unit of the paper's last " \
         "printed digit" in out
     prev = _section(out, "tab:prev")
-    assert "SED is compared with test `sed_pooled`" in prev and "NOT yet checked" in prev
+    assert "SED is compared with test `sed_pooled`" in prev and "values: checked against the paper's text" in prev
+    assert "setting: task=fmatrix, data=kitti, pairing=stereo, ratio=0.2," in prev
+    assert "training size: the paper's runs had 2166 pairs" in prev and "- SIFT + RANSAC *: the caption marks" in prev
     header = _table_row(prev, "row")
-    assert header == ["row", "n_train", "paper", "ours (mean ± std)", "splits", "ours/paper", "within"]
+    assert header == ["row", "n_train (ours)", "n_train (paper)", "paper", "ours (mean ± std)", "splits",
+                      "ours/paper", "within"]
     clip = np.array(CLIP_SED)
     assert _table_row(prev, "CLIP-ViT-B/32") == [
-        "CLIP-ViT-B/32", "2166", "0.19", "0.200 ± 0.020", "3", f"{clip.mean() / 0.19:#.4g}", "yes"
+        "CLIP-ViT-B/32", "2552", "2166", "0.19", "0.200 ± 0.020", "3", f"{clip.mean() / 0.19:#.4g}", "yes"
     ]  # fmt: skip
     dino = np.array(DINO_SED)
     assert _table_row(prev, "DINO-ViT-B/16") == [
-        "DINO-ViT-B/16", "2166", "0.14", "0.320 ± 0.020", "3", f"{dino.mean() / 0.14:#.4g}", "no"
+        "DINO-ViT-B/16", "2552", "2166", "0.14", "0.320 ± 0.020", "3", f"{dino.mean() / 0.14:#.4g}", "no"
     ]  # fmt: skip
     # the baseline counts each test set (split) once, though every backbone's record carries it
     sift = np.array(SIFT_SED)
-    assert _table_row(prev, "SIFT+RANSAC")[2:] == ["10.88", "12.0 ± 1.0", "3", f"{sift.mean() / 10.88:#.4g}", "no"]
+    assert _table_row(prev, "SIFT + RANSAC *")[3:] == ["6.82", "12.0 ± 1.0", "3", f"{sift.mean() / 6.82:#.4g}", "no"]
     # every cell the sweep lacks is listed, with why
     missing = [line for line in prev.splitlines() if line.startswith("- missing")]
-    assert any("ResNet-152 [paper 0.43]: no run at n_train=2166 (runs at n_train 32)" in m for m in missing)
-    assert any("CLIP-RN101 [paper 0.26]: the runs report no test_sed_pooled" in m for m in missing)
-    assert any("CLIP-ViT-B/16 [paper 0.17], EfficientNetV2-M [paper 0.24], CLIP-RN50x4 [paper 0.24]: no run with its "
-               "backbone" in m for m in missing)
-    assert any("DeepF [paper 118.66], OA [paper 0.72], RoMa [paper 0.116]: no counterpart" in m for m in missing)
+    assert any("Resnet-152 [paper 0.43]: no run at ratio=0.2 (runs at ratio 0.004)" in m for m in missing)
+    assert any("CLIP-RES-101 [paper 0.26]: the runs report no test_sed_pooled" in m for m in missing)
+    assert any("CLIP-ViT-B/16 [paper 0.17], EfficientNetV2-M [paper 0.24], CLIP-RES-50X4 [paper 0.24]: no run with "
+               "its backbone" in m for m in missing)
+    assert any("DeepF [paper 118.66], SIFT + RANSAC [paper 10.88], OA [paper 0.72], RoMa [paper 0.116]: no "
+               "counterpart" in m for m in missing)
     shown = len(re.findall(r"^\| (?!row|---)", prev, flags=re.M))
-    listed = sum(int(re.match(r"- missing \((\d+) of 11 cells\)", m).group(1)) for m in missing)
-    assert shown == 3 and shown + listed == 11  # nothing silently dropped
+    listed = sum(int(re.match(r"- missing \((\d+) of 12 cells\)", m).group(1)) for m in missing)
+    assert shown == 3 and shown + listed == 12  # nothing silently dropped
     models = _section(out, "tab:models")
     assert _table_row(models, "DINO-ViT-B/16")[2:] == ["85.8", "85.8 ± 0.0", "3", f"{85.798656 / 85.8:#.4g}", "yes"]
     assert _table_row(models, "ResNet-152")[2:] == ["60", "60.2", "1", f"{60.192808 / 60:#.4g}", "yes"]
@@ -257,13 +250,19 @@ def test_ablation_in_the_papers_layout(tmp_path, capsys):
     assert _table_row(shift, "inputs \\ features") == ["inputs \\ features", *ABLATION_FEATURES]
     rows = [line.split("|")[1].strip() for line in shift.splitlines() if line.startswith("| ") and "\\" not in line]
     assert rows == list(ABLATION_INPUTS)
-    # hadamard / gap: shifts 4.5 and 4.7 over the two splits
-    expected = f"{np.mean([4.5, 4.7]):.2f} ± {np.std([4.5, 4.7], ddof=1):.2f} (paper: not entered)"
-    assert _table_row(shift, "hadamard") == ["hadamard", "4.10 ± 0.14 (paper: not entered)", "—", expected, "—"]
-    assert _table_row(shift, "transformed") == ["transformed", "—", "—", "—", "—"]
-    assert "missing (4 of 16 cells): both / spatial, both / cls, hadamard / spatial, hadamard / cls: no run with its " \
-           "features (the runs have features conv, gap)" in ablation
-    assert "missing (8 of 16 cells): transformed / conv," in ablation
+    assert "inputs (rows): both_hadamard = Original, Transformed, Hadamard; both = Original, Transformed;" in ablation
+    assert "features (columns): spatial = Spatial patches; gap = GAP; conv = Convolution; cls = CLS" in ablation
+    # hadamard / gap: shifts 4.5 and 4.7 over the two splits (paper 1.05); hadamard / conv: 4.0, 4.2 (paper 1.78)
+    gap = np.array([4.5, 4.7])
+    expected = f"{gap.mean():.2f} ± {gap.std(ddof=1):.2f} (paper 1.05, ×{gap.mean() / 1.05:#.4g}, within: no)"
+    conv = f"4.10 ± 0.14 (paper 1.78, ×{4.1 / 1.78:#.4g}, within: no)"
+    assert _table_row(shift, "hadamard") == ["hadamard", "— (paper 0.99)", expected, conv, "— (paper 1.54)"]
+    assert _table_row(shift, "transformed") == ["transformed", *(f"— (paper {v})" for v in ("0.81", "0.92", "0.83",
+                                                                                              "1.36"))]
+    assert "missing (4 of 16 cells): both / spatial [paper 0.79 / 0.56], both / cls [paper 1.12 / 1.32], hadamard / " \
+           "spatial [paper 0.99 / 0.52], hadamard / cls [paper 1.54 / 1.16]: no run with its features (the runs have " \
+           "features conv, gap)" in ablation
+    assert "missing (8 of 16 cells): both_hadamard / spatial [paper 0.79 / 0.52]," in ablation
 
 
 def test_grid_cells_show_ratio_and_spread_once_values_are_entered(tmp_path):
@@ -273,7 +272,7 @@ def test_grid_cells_show_ratio_and_spread_once_values_are_entered(tmp_path):
 
     tables = load_paper_tables(_edited_file(tmp_path, enter))
     make_sweep(tmp_path / "sweep")
-    [_, ablation, _] = compare_with_paper(collect_runs(tmp_path / "sweep").df, tables)
+    [_, _, ablation] = compare_with_paper(collect_runs(tmp_path / "sweep").df, tables)
     at = {(c.value.row, c.value.column, c.value.metric.key): c for c in ablation.cells}
     both_conv = at[("both", "conv", "shift")]  # shifts 3.0, 3.2: mean 3.1, std 0.141
     assert both_conv.ours == pytest.approx((3.0, 3.2)) and both_conv.within is True
@@ -282,14 +281,14 @@ def test_grid_cells_show_ratio_and_spread_once_values_are_entered(tmp_path):
     angle = at[("both", "conv", "angle")]  # angles 0.75, 0.80: mean 0.775 ± 0.035, 0.90 outside
     assert angle.within is False and angle.mean == pytest.approx(0.775)
     text = paper_markdown([ablation])
-    assert "| both | 3.10 ± 0.14 (paper 3.2, ×0.9688, within: yes) |" in text
+    assert _table_row(text, "both")[3] == "3.10 ± 0.14 (paper 3.2, ×0.9688, within: yes)"  # the conv column
 
 
 def test_within_counts_the_papers_rounding(tmp_path):
     sweep = Sweep(tmp_path)
     sweep.add("clip_vitb32", 0, {"sed_pooled": 0.195}, **KITTI)  # one split: the rounding of 0.19 alone
     sweep.add("dino_vitb16", 0, {"sed_pooled": 0.146}, **KITTI)  # 0.14 stands for [0.135, 0.145]
-    [prev, *_] = compare_with_paper(collect_runs(tmp_path).df)
+    [_, prev, _] = compare_with_paper(collect_runs(tmp_path).df)
     within = {c.value.row: c.within for c in prev.compared}
     assert within == {"CLIP-ViT-B/32": True, "DINO-ViT-B/16": False}
 
@@ -316,7 +315,7 @@ def test_cli_writes_markdown_and_latex(tmp_path, capsys, monkeypatch):
     assert latex.count(r"\begin{table}") == 4
     for label in ("tab:paper-prev", "tab:paper-ablation-1", "tab:paper-ablation-2", "tab:paper-models"):
         assert rf"\label{{{label}}}" in latex
-    assert r"CLIP-ViT-B/32 & 2166 & 0.19 & 0.200 $\pm$ 0.020 & 3 &" in latex
+    assert r"CLIP-ViT-B/32 & 2552 & 2166 & 0.19 & 0.200 $\pm$ 0.020 & 3 &" in latex
     body = [line for line in latex.splitlines() if not line.startswith("%")]
     assert all(line.isascii() for line in body), [line for line in body if not line.isascii()]
 
@@ -325,8 +324,9 @@ def test_without_runs_every_cell_is_missing(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main([str(tmp_path / "empty"), "--paper"]) == 1
     out = capsys.readouterr().out
-    assert "missing (8 of 11 cells): CLIP-ViT-B/32 [paper 0.19]," in out and "RoMa [paper 0.116]: no counterpart" in out
-    assert "missing (16 of 16 cells): both / conv," in out and "missing (7 of 7 cells): ResNet-152 [paper 60]," in out
+    assert "missing (8 of 12 cells): SIFT + RANSAC * [paper 6.82], CLIP-ViT-B/32 [paper 0.19]," in out
+    assert "RoMa [paper 0.116]: no counterpart" in out and "missing (7 of 7 cells): ResNet-152 [paper 60]," in out
+    assert "missing (16 of 16 cells): both_hadamard / spatial [paper 0.79 / 0.52]," in out
     assert out.count(": no completed runs") == 3
     assert out.count("None of its cells is in this sweep.") == 2  # tab:prev, tab:models; the ablation keeps its grid
 
@@ -341,7 +341,7 @@ def test_ablation_without_a_paper_size_is_compared_at_each_size(tmp_path):
     sweep = Sweep(tmp_path)
     for n, shift in ((64, 6.0), (1048, 3.0)):
         sweep.add(split=0, test={"shift_l2_px": shift, "angle_mae_deg": 1.0}, n_train=n, **RIGID)
-    [_, ablation, _] = compare_with_paper(collect_runs(tmp_path).df)
+    [_, _, ablation] = compare_with_paper(collect_runs(tmp_path).df)
     assert sorted({c.n_train for c in ablation.cells}) == [64, 1048] and len(ablation.cells) == 2 * 32
     both_conv = {c.n_train: c.ours for c in ablation.compared if c.value.metric.key == "shift"}
     assert both_conv == {64: (6.0,), 1048: (3.0,)}
@@ -349,6 +349,51 @@ def test_ablation_without_a_paper_size_is_compared_at_each_size(tmp_path):
     for title in ("shift error (px), n_train=64:", "angle error (deg), n_train=64:", "shift error (px), n_train=1048:"):
         assert title in text
     # each missing cell is named once per size: 6 + 24 of the 32 (16 places x 2 sizes), both / conv compared
-    assert "missing (6 of 32 cells): both / spatial at n_train=64, both / spatial at n_train=1048, both / gap at " \
-           "n_train=64," in text
-    assert "missing (24 of 32 cells): transformed / conv at n_train=64," in text
+    assert "missing (6 of 32 cells): both / spatial at n_train=64 [paper 0.79 / 0.56], both / spatial at " \
+           "n_train=1048 [paper 0.79 / 0.56], both / gap at n_train=64 [paper 0.92 / 0.68]," in text
+    assert "missing (24 of 32 cells): both_hadamard / spatial at n_train=64 [paper 0.79 / 0.52]," in text
+
+
+def test_a_baseline_row_needs_no_pretrained_backbone(tmp_path):
+    """The starred SIFT + RANSAC row reads the baseline every model record carries, whatever model trained: the
+    models' settings (weights, freezing, encoder) do not select it, the data setting and the ratio do."""
+    sweep = Sweep(tmp_path)
+    for ratio, split, sift in ((0.2, 0, 9.0), (0.2, 1, 11.0), (0.1, 0, 50.0)):
+        sweep.add("tiny_resnet", split, {"sed_pooled": 3.0}, baselines={"sift_ransac": {"sed_pooled": sift}},
+                  family="cnn", weights={"pretrained": False}, **{**KITTI, "ratio": ratio, "n_train": 8})
+    [_, prev, _] = compare_with_paper(collect_runs(tmp_path).df)
+    [sift] = prev.compared
+    assert (sift.value.row, sift.ours, sift.sizes) == ("SIFT + RANSAC *", (9.0, 11.0), (8,))  # ratio 0.1 left out
+    assert sift.within is False and sift.mean == pytest.approx(10.0)  # 6.82 is 3.18 below, std 1.41
+    reasons = {c.value.row: c.reason for c in prev.missing}
+    assert reasons["CLIP-ViT-B/32"] == "no run with its backbone (the runs have backbone tiny_resnet)"
+    assert reasons["SIFT + RANSAC"] == "no counterpart in geo_transfer"
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_a_tiny_authors_kitti_sweep_beside_tab_prev(shared_data, tmp_path, monkeypatch, capsys):
+    """A protocol=authors kitti_grid sweep on the KITTI slice (tiny_resnet, two steps, one test pass): the
+    tab:prev rows the sweep can fill are filled, the paper's 2166 pairs printed beside ours, every other row named
+    with its reason."""
+    from test_prepare import slice_overrides
+
+    from geo_transfer.run.training import train
+
+    monkeypatch.setenv("GEO_TRANSFER_CACHE", str(tmp_path / "cache"))
+    for ratio in (0.2, 0.1):
+        cfg = compose(["experiment=kitti_grid", "backbone=tiny_resnet", *slice_overrides(shared_data / "kitti_odometry"),
+                       f"data.ratio={ratio}", "data.split=0", "data.n_splits=2", "trainer=cpu", "logger=none",
+                       "data.num_workers=0", "data.batch_size=4", "trainer.enable_progress_bar=false",
+                       "budget.mode=steps", "trainer.max_steps=2", "trainer.val_check_interval=2", "panel_pairs=0",
+                       "test.passes=1", "test.baseline_names=[sift_ransac]"], tmp_path / f"ratio={ratio}")
+        assert cfg.protocol == "authors"
+        train(cfg)
+    assert main([str(tmp_path), "--paper"]) == 0
+    prev = _section(capsys.readouterr().out, "tab:prev")
+    row = _table_row(prev, "SIFT + RANSAC *")
+    runs = collect_runs(tmp_path).df
+    ours = runs.loc[runs["ratio"] == 0.2, "sift_ransac_sed_pooled"].iloc[0]
+    assert row[1:5] == ["8", "2166", "6.82", f"{ours:.3g}"]  # max(8, int(21 * 0.2)) pairs of the 21-frame slice
+    assert "CLIP-ViT-B/32 [paper 0.19], CLIP-ViT-B/16 [paper 0.17]" in prev
+    assert "no run with its backbone (the runs have backbone tiny_resnet)" in prev

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -44,13 +45,13 @@ EXPERIMENTS = {
     "rigid_grid": ("rigid", "ImagenetteDataModule",
                    {"backbone": PAPER_BACKBONES, "data.n": ["4048", "1048", "256", "64"], "data.split": ["0", "1"]}),
     "kitti_grid": ("fmatrix", "KittiDataModule",
-                   {"backbone": PAPER_BACKBONES, "data.ratio": ["0.2", "0.1", "0.05", "0.0375", "0.025", "0.015", "0.008", "0.004"],
+                   {"backbone": PAPER_BACKBONES, "data.ratio": ["0.2", "0.1", "0.05", "0.0375", "0.025", "0.015", "0.008", "0.004", "0.002"],
                     "data.split": ["0", "1", "2"]}),
     "flyingthings_grid": ("fmatrix", "FlyingThingsDataModule",
                           {"backbone": PAPER_BACKBONES, "data.n": ["1700", "800", "90"],
                            "data.split": ["0", "1", "2"]}),
     "kitti_sequential_grid": ("fmatrix", "KittiDataModule",
-                              {"backbone": PAPER_BACKBONES, "data.ratio": ["0.2", "0.1", "0.05", "0.0375", "0.025", "0.015", "0.008", "0.004"],
+                              {"backbone": PAPER_BACKBONES, "data.ratio": ["0.2", "0.1", "0.05", "0.0375", "0.025", "0.015", "0.008", "0.004", "0.002"],
                                "data.split": ["0", "1", "2"]}),
     "flyingthings_sequential_grid": ("fmatrix", "FlyingThingsDataModule",
                                      {"backbone": PAPER_BACKBONES,
@@ -58,7 +59,7 @@ EXPERIMENTS = {
                                       "data.split": ["0", "1", "2"]}),
     "freeze_grid": ("fmatrix", "KittiDataModule",
                     {"backbone": ["clip_vitb32"], "backbone.freeze_blocks": ["0", "4", "8", "12"],
-                     "data.ratio": ["0.2", "0.1", "0.05", "0.0375", "0.025", "0.015", "0.008", "0.004"], "data.split": ["0", "1", "2"]}),
+                     "data.ratio": ["0.2", "0.1", "0.05", "0.0375", "0.025", "0.015", "0.008", "0.004", "0.002"], "data.split": ["0", "1", "2"]}),
     "rigid_hparams": ("rigid", "ImagenetteDataModule",
                       {"backbone": PAPER_BACKBONES, "optim.lr": ["6e-5", "1e-4"], "data.batch_size": ["32", "4"],
                        "data.n": ["4048"], "data.split": ["0"]}),
@@ -91,6 +92,29 @@ def test_experiment_job_config_resolves(name, tmp_path):
     cfg = compose([f"experiment={name}"], tmp_path)
     OmegaConf.resolve(cfg)  # every interpolation of the job's config resolves
     assert tuple(cfg.data.mean) == BACKBONES[cfg.backbone.name].mean and cfg.budget.mode in ("steps", "epochs")
+
+
+def test_vit_vs_cnn_mini_arms(tmp_path):
+    """Each task arm of experiment=vit_vs_cnn_mini gets its own settings: the F arm f_sanity's (the pose head, the
+    maps fused by correlation), the rigid arm the demo's on fixed training pairs; stored maps in both;
+    both backbones fixed; 48 jobs."""
+    from geo_transfer.run.plan import plan
+
+    cfg = _compose_hydra(["experiment=vit_vs_cnn_mini"])
+    assert _grid(cfg) == {"mini_task": ["rigid", "fmatrix"], "backbone": ["efficientnet_lite0", "dinov2_vits14_imgfocus"],
+                          "backbone.pretrained": ["true", "false"], "data.n": ["32", "96", "256"],
+                          "data.split": ["0", "1"]}
+    rigid = compose(["experiment=vit_vs_cnn_mini", "mini_task=rigid", "backbone=dinov2_vits14_imgfocus"], tmp_path)
+    f = compose(["experiment=vit_vs_cnn_mini", "mini_task=fmatrix", "backbone.pretrained=false"], tmp_path)
+    assert (rigid.task.name, rigid.model.cache_maps, rigid.encoder.inputs, rigid.finetune) == ("rigid", True, "both",
+                                                                                                 "head_conv")
+    assert (f.task.name, f.model.cache_maps, f.encoder.inputs, f.finetune) == ("fmatrix", True, "correlation",
+                                                                                "head_conv")
+    assert f.task.head.parametrization == "pose" and f.data.scene.crop == "center" and rigid.data.fixed_train_pairs
+    assert f.data.scene.train_scenes >= 2 * 256 and f.data.n_splits == rigid.data.n_splits == 2
+    assert tuple(rigid.data.mean) == BACKBONES["dinov2_vits14_imgfocus"].mean and rigid.backbone.img_size == 224
+    jobs = plan(["experiment=vit_vs_cnn_mini"])
+    assert len(jobs) == 48 and {j.steps for j in jobs} == {rigid.trainer.max_steps, f.trainer.max_steps}
 
 
 def test_kitti_grid_backbone_choice_and_flyingthings_inherit(tmp_path):
@@ -315,7 +339,8 @@ def sweep_cache(tmp_path_factory) -> Path:
 def test_failed_job_does_not_stop_the_sweep_and_rerun_skips(tmp_path, sweep_cache, launcher):
     args = [*FAILING_SWEEP, f"hydra/launcher={launcher}"]
     done = _sweep(args, tmp_path, sweep_cache)
-    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.returncode == 2, done.stderr[-3000:]  # the sweep ran both jobs, then says one failed
+    assert re.search(r"^error: 1 of 2 jobs of the sweep in .* failed", done.stderr, re.M), done.stderr[-3000:]
     root = tmp_path / "multiruns" / "mini_study"
     jobs = sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     common = "backbone=tiny_resnet,data.n=8,data.split=0"
@@ -332,7 +357,7 @@ def test_failed_job_does_not_stop_the_sweep_and_rerun_skips(tmp_path, sweep_cach
     # The same sweep again: the completed job is skipped, the failed one tried again.
     stamp = (ok / "metrics.json").stat().st_mtime_ns
     again = _sweep(args, tmp_path, sweep_cache)
-    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.returncode == 2, again.stderr[-3000:]  # the failed job failed again
     assert (ok / "metrics.json").stat().st_mtime_ns == stamp
     assert "skipped" in (ok / "train.log").read_text()
     assert json.loads((bad / "failed.json").read_text())["exception"].startswith("ConfigError")
@@ -345,7 +370,8 @@ def test_cross_domain_zero_shot_and_head_fine_tuning(tmp_path):
 
     data = ["data=sample", "task=fmatrix", "data.n=8", "data.batch_size=4", "data.num_workers=0",
             "++data.scene.train_scenes=32", "++data.scene.val_scenes=4", "++data.scene.test_scenes=4",
-            "trainer=cpu", "logger=none", "trainer.enable_progress_bar=false", "+trainer.limit_val_batches=1"]
+            "trainer=cpu", "logger=none", "trainer.enable_progress_bar=false", "+trainer.limit_val_batches=1",
+            "budget.stopping=none"]  # a 2-step source: no stopping rule, no not-learning retry
     source = train(compose([*data, *TINY, "backbone=tiny_vit", "trainer.max_steps=2", "trainer.val_check_interval=2"],
                            tmp_path / "source"))
     best = source["checkpoint"]

@@ -54,7 +54,8 @@ def test_transfer_mini_sweep_gives_one_curve_per_init(tmp_path):
 
 
 FMATRIX = ["task=fmatrix", "data.batch_size=4", "data.num_workers=0", "trainer=cpu", "logger=none",
-           "trainer.enable_progress_bar=false", "+trainer.limit_val_batches=1", "panel_pairs=0"]
+           "trainer.enable_progress_bar=false", "+trainer.limit_val_batches=1", "panel_pairs=0",
+           "budget.stopping=none"]  # short runs: no stopping rule, no not-learning retry
 SAMPLE = ["data=sample", "++data.scene.train_scenes=16", "++data.scene.val_scenes=4", "++data.scene.test_scenes=4"]
 
 

@@ -12,8 +12,9 @@
 #   constant F   rot. 10.20     transl. 56.1      SED 3,640       AUC@10 0.004
 #   no rotation  rot. 7.69 (the test pairs' mean angle: what R_hat = I scores)
 # i.e. rotation and translation are read from images never seen, clearly better than either uninformed guess, far from the
-# eight-point algorithm on the GT points (2e-6 deg). 46 min measured on 2 cores shared with three other jobs (the
-# maps 1034 s of it); about 15 min expected on 2 idle cores. With the default 8-degree rotations nothing measured
+# eight-point algorithm on the GT points (2e-6 deg); with the default float16 stored maps: rot. 6.18, transl. 48.8,
+# SED 487 (seed 0; docs/performance.md). 482 s on 2 idle cores, the maps 190 s of it; 273 s for another seed,
+# which reads the stored maps (paths.cache_dir/maps) in 2 s. With the default 8-degree rotations nothing measured
 # reads the rotation better than "no rotation" by more than its standard error (docs/f_learning.md).
 defaults:
   - override /data: sample
@@ -30,7 +31,7 @@ finetune: head_conv        # the backbone fixed; the encoder's two convolutions 
 backbone:
   pretrained: true
 model:
-  cache_maps: true         # the fixed backbone's maps of every pair once, then ~0.3 s a step on a CPU
+  cache_maps: true         # the fixed backbone's maps of every pair once, stored (paths.cache_dir/maps: a second seed or loss weight reads them), then ~0.3 s a step on a CPU
 encoder:
   inputs: correlation      # Rocco et al.'s correlation of the two 7 x 7 maps, 49 channels (not the paper's)
 optim:

@@ -3,7 +3,7 @@
 # g of data.frame_gap, so motion and F vary from pair to pair (on stereo pairs every normalized F is the same and
 # the constant predictor reaches the GT floor). kitti_grid's grid and protocol; every run reports SED/AD and the
 # relative-pose errors and AUCs (task.pose_metrics) beside the baselines below.
-#   python train.py -m experiment=kitti_sequential_grid           # 7 x 8 x 3 = 168 jobs
+#   python train.py -m experiment=kitti_sequential_grid           # 7 x 9 x 3 = 189 jobs
 #   python -m geo_transfer.results outputs/multiruns/kitti_sequential_grid --out results/kitti_sequential
 defaults:
   - kitti_grid

@@ -2,6 +2,9 @@
 # outputs/<task>/multiruns/<sweep>/<job>, where <sweep> is `sweep_name` or else the sweep's command-line
 # overrides (geo_transfer.run.naming.sweep_dir_name) and <job> the job's own (run_name): the same command
 # finds the same directories again, so completed jobs are skipped and interrupted ones resumed.
+defaults:
+  - override sweeper: counting   # a sweep with failed jobs exits non-zero, counting them
+
 run:
   dir: ${paths.log_dir}/${task.name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}
 sweep:

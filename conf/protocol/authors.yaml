@@ -13,6 +13,8 @@ data:
   eval_crop: random            # val/test items cropped at random like training ones (RANDOM_CROP)
   eval_jitter: true            # val/test items jittered like training ones (one transform for every stage)
   val_window: true             # F: the val set is the training ratio's window of each val sequence
+  jitter_views: shared         # rigid: one jitter of the crop, then the warp (the authors' CustomDataset)
+  eval_redraw: all             # each test pass draws crop, jitter and rigid angle/shift again
 test:
   ckpt: last                   # the model at the end of training (train_model: save_model, then test)
   passes: 10                   # FMatrixRegressor.test: 10 passes of random crops, averaged
@@ -29,12 +31,13 @@ budget:
     kitti:
       size_axis: ratio         # data.ratio: max(8, int(len(sequence) * ratio)) pairs per sequence
       epochs: {0.3: 2000, 0.2: 4500, 0.1: 7000, 0.05: 14000, 0.0375: 18000, 0.025: 24000, 0.015: 40000,
-               0.008: 65000, 0.004: 100000}                  # Main.py @ 0b6c12fb
+               0.008: 65000, 0.004: 100000,                  # Main.py @ 0b6c12fb
+               0.002: 150000}       # ours: no Main.py stored has 0.002; the steps of 0.004 (docs/protocol.md)
       val_every_n_epochs: 1
       min_share: 0.75          # FMatrixRegressor.train_model: 3/4 ...
       min_share_by_backbone: {resnet152: 0.6}                # ... and 3/5 for ResNet
       max_factor: 2
-      not_learning: {metric: val/sampson, at_share: 0.4, window: 100, threshold: 200.0}
+      not_learning: {metric: val/re1, at_share: 0.4, window: 100, threshold: 200.0}
     flyingthings:
       size_axis: n             # the authors' 170 / 80 / 9 scenes of 10 frames: 1700 / 800 / 90 pairs
       epochs: {90: 45000, 800: 18000, 1700: 8000}            # Main.py @ 0b6c12fb (9 -> 45000 as the run logs)
@@ -42,4 +45,4 @@ budget:
       min_share: 0.75
       min_share_by_backbone: {resnet152: 0.6}
       max_factor: 2
-      not_learning: {metric: val/sampson, at_share: 0.4, window: 100, threshold: 200.0}
+      not_learning: {metric: val/re1, at_share: 0.4, window: 100, threshold: 200.0}

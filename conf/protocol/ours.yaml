@@ -11,6 +11,8 @@ data:
   eval_crop: center            # deterministic evaluation: every model and baseline sees the same test pixels
   eval_jitter: false
   val_window: false            # one val set (data.val_size pairs) for every training size
+  jitter_views: independent    # rigid: each view its own jitter draw
+  eval_redraw: crop            # a test pass draws a new crop only (each item keeps its transform and jitter)
 test:
   ckpt: best                   # the lowest task.monitor on the val set
   passes: 1                    # one centre crop
@@ -28,10 +30,10 @@ budget:
       epochs: {32: 1000, 64: 600, 128: 400, 256: 250, 512: 150, 1024: 100, 2048: 60}
       val_every_n_epochs: {32: 10, 128: 5, 512: 2, 1024: 1}
       patience_epochs: {32: 200, 128: 100, 512: 40, 1024: 20}
-      not_learning: {metric: val/sampson, at_share: 0.4, window: 100, threshold: 200.0}   # recorded, not acted on
+      not_learning: {metric: val/re1, at_share: 0.4, window: 100, threshold: 200.0}   # recorded, not acted on
     flyingthings:
       size_axis: n
       epochs: {32: 1000, 64: 600, 128: 400, 256: 250, 512: 150, 1024: 100, 2048: 60}
       val_every_n_epochs: {32: 10, 128: 5, 512: 2, 1024: 1}
       patience_epochs: {32: 200, 128: 100, 512: 40, 1024: 20}
-      not_learning: {metric: val/sampson, at_share: 0.4, window: 100, threshold: 200.0}
+      not_learning: {metric: val/re1, at_share: 0.4, window: 100, threshold: 200.0}

@@ -89,6 +89,21 @@ def sampson_error(F: torch.Tensor, pts1: torch.Tensor, pts2: torch.Tensor, eps: 
     return r.square() / (norm1 + norm2 + eps)
 
 
+def re1_error(F: torch.Tensor, pts1: torch.Tensor, pts2: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """The authors' "RE1" of each correspondence: r² over the summed squared norms of the two *normalized* lines.
+
+    Their ``EpipolarGeometry.get_RE1_distance`` divides r² = (x2ᵀ F x1)² by ‖l̂1_{1,2}‖² + ‖l̂2_{1,2}‖² + eps, where
+    ``compute_epipolar_lines`` has already divided each line by √(a² + b² + eps): the denominator is 2 (less a term
+    of order eps / (a² + b²)) and RE1 ≈ r² / 2, half the squared algebraic error — not the Sampson error
+    (:func:`sampson_error`), which divides by the unnormalized norms. Like :func:`algebraic_error` it depends on the
+    scale of F (theirs and ours: unit Frobenius norm). Shapes as :func:`symmetric_epipolar_error`; units of F² times
+    pixels⁴.
+    """
+    r, norm1, norm2 = _epipolar_terms(F, pts1, pts2)
+    unit = norm1 / (norm1 + eps) + norm2 / (norm2 + eps)  # ‖l / √(a² + b² + eps)‖² of each line, summed
+    return r.square() / (unit + eps)
+
+
 def _masked_mean(
     error, F: torch.Tensor, pts1: torch.Tensor, pts2: torch.Tensor, mask: torch.Tensor | None, **kwargs
 ) -> torch.Tensor:

@@ -19,6 +19,7 @@ from geo_transfer.metrics import (
     AlgebraicPooled,
     AngleMAEDeg,
     PoseAUC,
+    RE1Pooled,
     SampsonDistance,
     SEDPooled,
     ShiftL2Px,
@@ -132,9 +133,9 @@ class FundamentalTask:
 
 
 def pooled_metrics() -> dict[str, nn.Module]:
-    """``sed_pooled`` and ``ad_pooled``: SED and AD averaged as the authors do (points of a batch, then batches),
-    reported beside the per-pair ``sed`` and ``ad`` for the model and every baseline."""
-    return {"sed_pooled": SEDPooled(), "ad_pooled": AlgebraicPooled()}
+    """``sed_pooled``, ``ad_pooled`` and ``re1``: SED, AD and the authors' RE1 averaged as the authors do (points of
+    a batch, then batches), reported beside the per-pair ``sed`` and ``ad`` for the model and every baseline."""
+    return {"sed_pooled": SEDPooled(), "ad_pooled": AlgebraicPooled(), "re1": RE1Pooled()}
 
 
 TASKS = {"rigid": RigidTask, "fmatrix": FundamentalTask}

@@ -15,7 +15,13 @@ import sys
 from collections.abc import Sequence
 
 from geo_transfer.errors import run_command
-from geo_transfer.results.collect import PRIMARY_METRIC, RETRY_MODES, collect_runs, select_attempts
+from geo_transfer.results.collect import (
+    PRIMARY_METRIC,
+    RETRY_MODES,
+    check_pooling,
+    collect_runs,
+    select_attempts,
+)
 from geo_transfer.results.paper import compare_with_paper, paper_markdown, write_paper_comparison
 from geo_transfer.results.report import write_results
 
@@ -49,6 +55,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "first attempt, learned or not), all (every run)",
     )
     parser.add_argument(
+        "--pool", action="append", default=[], metavar="KEY",
+        help="average runs that differ in config KEY (e.g. optim.lr) in one cell all the same, and say so; without "
+        "it, runs that differ in anything but split and seed are never averaged (repeat for several keys)",
+    )
+    parser.add_argument(
         "--paper",
         action="store_true",
         help="print the paper's values (arXiv 2510.04794) beside the sweep's for every cell the paper has: "
@@ -57,17 +68,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.out is None and not args.paper:
         parser.error("--out is required (or give --paper to print the comparison with the paper only)")
-    return run_command(lambda: summarise(args.sweeps, args.out, args.metric, args.pdf, args.retries, paper=args.paper))
+    return run_command(lambda: summarise(args.sweeps, args.out, args.metric, args.pdf, args.retries, paper=args.paper,
+                                         pool=args.pool))
 
 
 def summarise(
     sweeps: Sequence[str], out: str | None, metric: str | None, pdf: bool, retries: str = "replace",
-    paper: bool = False,
+    paper: bool = False, pool: Sequence[str] = (),
 ) -> int:
     """Collect the runs below ``sweeps``, keep the attempts ``retries`` selects, write the tables and figures into
     ``out`` (unless None), and with ``paper`` print (and write) the comparison with the paper's values; the exit
-    status (see above)."""
+    status (see above). Runs that differ in a config key besides split and seed are never averaged into one
+    cell unless ``pool`` names the key (:func:`~geo_transfer.results.collect.check_pooling`)."""
     collection = collect_runs(sweeps)
+    check_pooling(collection, pool)
     print(collection.report())
     n_failed = int(collection.df["not_learning"].sum()) if len(collection.df) else 0
     if n_failed:

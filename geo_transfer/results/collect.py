@@ -29,7 +29,8 @@ from typing import Any
 import pandas as pd
 import yaml
 
-from geo_transfer.errors import DataNotFoundError
+from geo_transfer.errors import ConfigError, DataNotFoundError
+from geo_transfer.run.naming import flat_config, in_result
 from geo_transfer.run.record import (
     FAILED_FILE,
     INTERRUPTED_FILE,
@@ -78,6 +79,10 @@ TAIL_COLUMNS = ("params_total", "wall_time_s", "ratio", "not_learning", "retry_o
 RETRY_MODES = ("first", "replace", "all")
 #: Key columns that identify one comparison (one table, one learning-curve figure).
 GROUP_COLUMNS = ("task", "data", "pairing")
+#: Prefix of the columns that hold a config key in which the sweep's runs differ (``config.optim.lr``).
+CONFIG_PREFIX = "config."
+#: Config keys whose runs a table's cell averages by design: the repetitions (split and seed; a retry's own record).
+REPETITION_KEYS = ("seed", "data.split", "retry_of")
 
 _INT_COLUMNS = ("params", "trainable", "params_total", "n_train", "split", "seed", "freeze_blocks")
 _BOOL_COLUMNS = ("frozen", "zero_shot", "not_learning")
@@ -129,6 +134,7 @@ class RunCollection:
         df: tidy table, one row per completed run (columns: :data:`ID_COLUMNS`, ``test_<metric>``,
             ``val_best_<metric>``, ``<baseline>_<metric>``, then :data:`TAIL_COLUMNS`).
         failed, interrupted, incomplete, malformed, nonfinite: the runs that produced no row.
+        pooled: ``{config key: its values}`` that cells were allowed to average over (:func:`check_pooling`).
     """
 
     df: pd.DataFrame
@@ -137,6 +143,7 @@ class RunCollection:
     malformed: list[MalformedRun] = field(default_factory=list)
     interrupted: list[InterruptedRun] = field(default_factory=list)
     nonfinite: list[MalformedRun] = field(default_factory=list)
+    pooled: dict[str, list[str]] = field(default_factory=dict)
 
     def report(self) -> str:
         """Plain-text account of the sweep: counts, then every run that gave no row and why."""
@@ -160,6 +167,8 @@ class RunCollection:
             lines.append(f"  malformed:   {run.path}: {run.error}")
         for run in self.nonfinite:
             lines.append(f"  non-finite:  {run.path}: {run.error}")
+        for key, values in self.pooled.items():
+            lines.append(f"  pooled:      cells average runs of {key} = {', '.join(values)} (--pool {key})")
         return "\n".join(lines)
 
 
@@ -202,6 +211,54 @@ def collect_runs(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> RunC
             collection.incomplete.append(IncompleteRun(run_dir, _hydra_overrides(run_dir)))
     collection.df = tidy_frame(rows)
     return collection
+
+
+def config_columns(df: pd.DataFrame) -> list[str]:
+    """The ``config.<key>`` columns of ``df``: the result-changing config keys in which its runs differ."""
+    return [c for c in df.columns if c.startswith(CONFIG_PREFIX)]
+
+
+def check_pooling(collection: RunCollection, pool: Sequence[str] = ()) -> None:
+    """Refuse a table cell that would average runs differing in more than their split and seed.
+
+    A cell of a table is the runs that share every identifying column (:data:`ID_COLUMNS`) but ``split`` and
+    ``seed``; runs that share those and differ in a config column (:func:`config_columns`: ``optim.lr``,
+    ``trainer.max_steps``...) would be averaged as repetitions of one setting. ``pool`` names the keys whose runs
+    may be averaged all the same; they are recorded in ``collection.pooled`` (and the report says so).
+
+    Raises:
+        ConfigError: such runs, naming the key, its values and a run of each, unless ``pool`` names the key;
+            or ``pool`` names a key in which no cell's runs differ.
+    """
+    df = collection.df
+    columns = [c for c in config_columns(df)
+               if c[len(CONFIG_PREFIX):] not in REPETITION_KEYS]
+    keys = [c for c in ID_COLUMNS if c not in ("split", "seed")]
+    mixed: dict[str, set[str]] = {}
+    examples: dict[str, list[str]] = {}
+    if len(df) and columns:
+        for _, rows in df.groupby(keys, dropna=False, sort=False):
+            for column in columns:
+                values = rows[column].astype(str)
+                if values.nunique() > 1:
+                    key = column[len(CONFIG_PREFIX):]
+                    mixed.setdefault(key, set()).update(values)
+                    examples.setdefault(key, [str(rows.loc[values.index[values == v][0], "run_dir"])
+                                              for v in sorted(set(values))][:2])
+    unknown = [k for k in pool if k not in mixed]
+    if unknown:
+        raise ConfigError(f"--pool {' '.join(unknown)}: no table cell has runs that differ in "
+                          f"{'it' if len(unknown) == 1 else 'them'}"
+                          + (f" (runs differ in {', '.join(sorted(mixed))})" if mixed else ""))
+    refused = sorted(k for k in mixed if k not in pool)
+    if refused:
+        key = refused[0]
+        raise ConfigError(
+            f"runs that differ in {', '.join(refused)} (e.g. {key} = {', '.join(sorted(mixed[key]))}: "
+            f"{' and '.join(examples[key])}) share every other column of a table's cell and would be averaged as "
+            f"one setting: collect them apart, or give --pool {' --pool '.join(refused)} to average them (the "
+            f"report then says so); runs.csv names them in its config.<key> columns")
+    collection.pooled = {k: sorted(mixed[k]) for k in pool}
 
 
 def find_run_dirs(root: Path) -> list[Path]:
@@ -285,6 +342,10 @@ def metrics_row(record: RunRecord | Mapping[str, Any], run_dir: Path) -> dict[st
         overrides=" ".join(map(str, overrides)) if isinstance(overrides, list) else str(overrides),
         run_dir=str(run_dir),
     )
+    # the result-changing config (tidy_frame keeps the keys in which runs differ); lists as their text
+    for key, value in flat_config(record.config or {}).items():
+        if key and in_result(key):
+            row[CONFIG_PREFIX + key] = value if value is None or isinstance(value, int | float | str | bool) else str(value)
     return row
 
 
@@ -299,11 +360,16 @@ def tidy_frame(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
         if column not in df:
             df[column] = pd.Series([None] * len(df), dtype=object)
     fixed = set(ID_COLUMNS) | set(TAIL_COLUMNS)
-    extra = [c for c in df.columns if c not in fixed]
+    # a config key is a column when the runs that record a config differ in it
+    recorded = df[[c for c in df.columns if c.startswith(CONFIG_PREFIX)]]
+    recorded = recorded[recorded.notna().any(axis=1)]  # a baseline evaluation, an older record: no config
+    differing = sorted(c for c in recorded.columns if recorded[c].astype(str).nunique() > 1)
+    df = df.drop(columns=[c for c in recorded.columns if c not in differing])
+    extra = [c for c in df.columns if c not in fixed and c not in differing]
     tests = sorted(c for c in extra if c.startswith("test_"))
     vals = sorted(c for c in extra if c.startswith("val_best_"))
     baselines = sorted(c for c in extra if c not in tests and c not in vals)
-    df = df[[*ID_COLUMNS, *tests, *vals, *baselines, *TAIL_COLUMNS]].copy()
+    df = df[[*ID_COLUMNS, *differing, *tests, *vals, *baselines, *TAIL_COLUMNS]].copy()
     for column in _INT_COLUMNS:
         df[column] = pd.array(df[column].tolist(), dtype="Int64")
     for column in _BOOL_COLUMNS:
@@ -380,7 +446,7 @@ def baseline_names(df: pd.DataFrame, metric: str) -> list[str]:
         for c in df.columns
         if c.endswith(suffix)
         and c not in fixed
-        and not c.startswith(("test_", "val_best_"))
+        and not c.startswith(("test_", "val_best_", CONFIG_PREFIX))
         and df[c].notna().any()
     ]
 

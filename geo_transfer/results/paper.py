@@ -32,7 +32,7 @@ import pandas as pd
 import yaml
 
 from geo_transfer.errors import DataError
-from geo_transfer.results.collect import ID_COLUMNS
+from geo_transfer.results.collect import ID_COLUMNS, SETTING_COLUMNS
 from geo_transfer.results.select import describe_spec, is_missing, select
 from geo_transfer.results.tables import format_mean_std, grid_latex, grid_markdown
 
@@ -47,10 +47,14 @@ SPREAD_NOTE = (
     "[0.185, 0.195]; with one split, r alone)"
 )
 
-_TABLE_KEYS = {"measures", "caption", "checked", "provenance", "where", "per_size", "metrics", "layout", "rows",
-               "columns", "cells"}
+_TABLE_KEYS = {"measures", "header", "checked", "provenance", "where", "paper_n_train", "per_size",
+               "metrics", "layout", "rows", "columns", "cells"}
 _METRIC_KEYS = {"paper", "column", "unit", "scale", "why"}
-_CELL_KEYS = {"row", "baseline", "counterpart"}  # besides the match columns and the metric keys
+_CELL_KEYS = {"row", "baseline", "counterpart", "note"}  # besides the match columns and the metric keys
+#: Run-table columns a table's setting or a cell may select on: the identifying ones and the data ratio.
+_MATCH_COLUMNS = (*ID_COLUMNS, "ratio")
+#: The columns that set a training size; a cell's runs are looked for at other sizes last.
+_SIZE_COLUMNS = ("n_train", "ratio")
 _OURS_COLUMNS = ("params",)  # columns of ours besides test_<metric>
 
 
@@ -92,6 +96,7 @@ class PaperValue:
         match: tidy-table columns that select the cell's runs, besides the table's ``where``.
         baseline: the baseline of ``metrics.json`` the cell is compared with (``"sift_ransac"``), if any.
         counterpart: False when no method of geo_transfer computes the cell (DeepF, RoMa).
+        note: why ``baseline`` (or nothing) stands beside it, where that needs saying.
     """
 
     table: str
@@ -102,6 +107,7 @@ class PaperValue:
     match: Mapping[str, Any] = field(default_factory=dict)
     baseline: str | None = None
     counterpart: bool = True
+    note: str | None = None
 
     @property
     def value(self) -> float | None:
@@ -131,19 +137,26 @@ class PaperTable:
 
     label: str
     measures: str
-    caption: str | None
+    header: tuple[str, ...]
     checked: bool
     provenance: str
     where: Mapping[str, Any]
     metrics: Mapping[str, PaperMetric]
     values: tuple[PaperValue, ...]
     per_size: bool = False
+    paper_n_train: int | None = None
     rows: tuple[str, Sequence[str]] | None = None     # grid layout: (key, order)
     columns: tuple[str, Sequence[str]] | None = None
+    row_labels: tuple[str, ...] | None = None        # grid layout: the rows' labels as printed
 
     @property
     def grid(self) -> bool:
         return self.columns is not None
+
+    @property
+    def column_labels(self) -> tuple[str, ...] | None:
+        """A grid's column labels as printed: its header after the first cell."""
+        return self.header[1:] if self.grid else None
 
 
 def load_paper_tables(path: str | os.PathLike = PAPER_FILE) -> dict[str, PaperTable]:
@@ -175,12 +188,14 @@ class CellComparison:
         n_train: the training size compared (the table's, or each size of a ``per_size`` table).
         ours: one value per split, in the paper's unit; empty when the sweep has no runs of the cell.
         reason: why ``ours`` is empty.
+        sizes: the training pairs of the runs compared (several where the splits differ).
     """
 
     value: PaperValue
     n_train: int | None
     ours: tuple[float, ...] = ()
     reason: str = ""
+    sizes: tuple[int, ...] = ()
 
     @property
     def n(self) -> int:
@@ -282,6 +297,11 @@ def paper_sections(comparisons: Iterable[TableComparison]) -> list[PaperSection]
         notes = [
             *(f"{m.paper} is compared with {_ours_name(m)}, in {m.unit}: {m.why}" for m in table.metrics.values()),
             "setting: " + (describe_spec(dict(table.where)) or "any run"),
+            *([f"training size: the paper's runs had {table.paper_n_train} pairs; n_train (ours) is the pairs our "
+               "runs of the setting had"] if table.paper_n_train else []),
+            *(f"{key} ({axis}): " + "; ".join(f"{k} = {label}" for k, label in zip(order, labels, strict=True))
+              for key, axis, order, labels in _grid_axes(table)),
+            *dict.fromkeys(f"{v.row}: {v.note}" for v in table.values if v.note),
             ("values: checked against the paper's text. " if table.checked else "values: NOT yet checked against "
              "the paper's text. ") + table.provenance,
         ]
@@ -341,11 +361,23 @@ def _compare_cell(df: pd.DataFrame, rows: pd.DataFrame, table: PaperTable, value
     """``value`` beside ours: ``rows`` are the runs of ``df`` with the table's setting."""
     if not value.counterpart:
         return CellComparison(value, size, reason="no counterpart in geo_transfer")
+    if value.baseline:  # a baseline does not train: the models' settings do not select it, the data setting does
+        rows = select(df, _data_setting(table))
     cell = select(rows, dict(value.match)) if value.match else rows
     if size is not None and table.per_size:
         cell = cell[(cell["n_train"] == size).fillna(False).astype(bool)]
     ours = per_split(cell, value.ours_column, value.metric.scale)
-    return CellComparison(value, size, ours, "" if ours else _why_missing(df, table, value, cell, size))
+    if not ours:
+        return CellComparison(value, size, reason=_why_missing(df, table, value, cell, size))
+    counted = cell[pd.to_numeric(cell[value.ours_column].astype(object), errors="coerce").notna()]
+    sizes = tuple(sorted(int(n) for n in counted["n_train"].dropna().unique()))
+    return CellComparison(value, size, ours, sizes=sizes)
+
+
+def _data_setting(table: PaperTable) -> dict[str, Any]:
+    """The table's setting without how a backbone was trained (freezing, fine-tuning, encoder, weights): what a
+    baseline's cells share with the models' (task, data, pairing, size, domain)."""
+    return {k: v for k, v in table.where.items() if k not in SETTING_COLUMNS}
 
 
 def _why_missing(df: pd.DataFrame, table: PaperTable, value: PaperValue, cell: pd.DataFrame,
@@ -354,17 +386,23 @@ def _why_missing(df: pd.DataFrame, table: PaperTable, value: PaperValue, cell: p
     if df.empty:
         return "no completed runs"
     runs = df
-    conditions = [(k, v, f"{k}={v}") for k, v in table.where.items() if k != "n_train"]
+    data = _data_setting(table)  # then the cell's own columns (its backbone), then how the models were trained
+    training = {} if value.baseline else {k: v for k, v in table.where.items() if k not in data}
+    conditions = [(k, v, f"{k}={v}") for k, v in data.items() if k not in _SIZE_COLUMNS]
     conditions += [(k, v, f"its {k}") for k, v in value.match.items()]
+    conditions += [(k, v, f"{k}={v}") for k, v in training.items()]
     for key, wanted, name in conditions:
         have = runs[key].map(lambda x: None if is_missing(x) else str(x)).dropna().unique()
         runs = select(runs, {key: wanted})
         if runs.empty:
             return f"no run with {name} (the runs have {key} {', '.join(sorted(have)) or 'unset'})"
-    wanted_size = table.where.get("n_train", size if table.per_size else None)
-    if wanted_size is not None and not (runs["n_train"] == wanted_size).any():
-        sizes = sorted(int(n) for n in runs["n_train"].dropna().unique())
-        return f"no run at n_train={wanted_size} (runs at n_train {', '.join(map(str, sizes))})"
+    wanted = {k: table.where[k] for k in _SIZE_COLUMNS if k in table.where}
+    if table.per_size and size is not None:
+        wanted["n_train"] = size
+    for key, wanted_size in wanted.items():  # the size last: the runs of the setting are there, at other sizes
+        if not (runs[key] == wanted_size).fillna(False).any():
+            have = sorted({float(x) if key == "ratio" else int(x) for x in runs[key].dropna()})
+            return f"no run at {key}={wanted_size} (runs at {key} {', '.join(f'{x:g}' for x in have) or 'unset'})"
     if value.ours_column not in cell.columns or cell[value.ours_column].isna().all():
         what = f"baseline {value.baseline}'s {value.metric.short}" if value.baseline else value.metric.column
         return f"the runs report no {what}"
@@ -385,13 +423,25 @@ def _ratio_text(c: CellComparison) -> str:
 
 
 def _list_table(comparison: TableComparison) -> tuple[str, list[str], list[list[str]]]:
-    several = len(comparison.table.metrics) > 1
-    header = ["row", *(["metric"] if several else []), "n_train", "paper", "ours (mean ± std)", "splits",
+    table = comparison.table
+    several = len(table.metrics) > 1
+    paper_size = table.paper_n_train is not None  # the size is selected otherwise: ours beside the paper's
+    sizes = ["n_train (ours)", "n_train (paper)"] if paper_size else ["n_train"]
+    header = ["row", *(["metric"] if several else []), *sizes, "paper", "ours (mean ± std)", "splits",
               "ours/paper", "within"]
-    rows = [[c.value.row, *([c.value.metric.paper] if several else []), _size(c.n_train),
+    rows = [[c.value.row, *([c.value.metric.paper] if several else []),
+             *([", ".join(map(str, c.sizes)), str(table.paper_n_train)] if paper_size else [_size(c.n_train)]),
              c.value.printed or "not entered", _ours_text(c), str(c.n), _ratio_text(c), _flag(c)]
             for c in comparison.compared]
     return "", header, rows
+
+
+def _grid_axes(table: PaperTable) -> list[tuple[str, str, Sequence[str], Sequence[str]]]:
+    """``(key, "rows" | "columns", order, labels as printed)`` of a grid table's two axes."""
+    if not table.grid:
+        return []
+    return [(table.rows[0], "rows", table.rows[1], table.row_labels),
+            (table.columns[0], "columns", table.columns[1], table.column_labels)]
 
 
 def _grid_tables(comparison: TableComparison) -> list[tuple[str, list[str], list[list[str]]]]:
@@ -458,7 +508,8 @@ def _table(label: str, entry: Any, path: Path) -> PaperTable:
     if not isinstance(entry, Mapping):
         raise DataError(f"{where}: expected a mapping, got {entry!r}")
     unknown = set(entry) - _TABLE_KEYS
-    missing = {"measures", "checked", "provenance", "where", "metrics", "layout", "cells"} - set(entry)
+    missing = {"measures", "header", "checked", "provenance", "where", "metrics", "layout",
+               "cells"} - set(entry)
     if unknown or missing:
         raise DataError(f"{where}: " + "; ".join(filter(None, [
             missing and f"missing field(s) {', '.join(sorted(missing))}",
@@ -479,14 +530,24 @@ def _table(label: str, entry: Any, path: Path) -> PaperTable:
     layout = entry["layout"]
     if layout not in ("list", "grid"):
         raise DataError(f"{where}: layout {layout!r} should be list or grid")
-    axes = {}
-    for axis in ("rows", "columns"):
+    header = entry["header"]
+    if not isinstance(header, list) or not header or not all(isinstance(h, str) for h in header):
+        raise DataError(f"{where}: header should be the paper's heading row, a list of strings, got {header!r}")
+    axes, row_labels = {}, None
+    for axis, fields in (("rows", {"key", "order", "labels"}), ("columns", {"key", "order"})):
         spec = entry.get(axis)
         if layout == "grid":
-            if not isinstance(spec, Mapping) or set(spec) != {"key", "order"}:
-                raise DataError(f"{where}: a grid table needs {axis}: {{key: <column>, order: [...]}}")
+            if not isinstance(spec, Mapping) or set(spec) != fields:
+                raise DataError(f"{where}: a grid table needs {axis}: {{{', '.join(sorted(fields))}}}")
             _check_columns({spec["key"]: None}, f"{where}, {axis}")
             axes[axis] = (str(spec["key"]), tuple(spec["order"]))
+    if layout == "grid":
+        row_labels = tuple(map(str, entry["rows"]["labels"]))
+        if len(row_labels) != len(axes["rows"][1]):
+            raise DataError(f"{where}: rows: {len(row_labels)} labels for {len(axes['rows'][1])} rows")
+        if len(header) != 1 + len(axes["columns"][1]):
+            raise DataError(f"{where}: header has {len(header)} cells; a grid's is its corner and one label per "
+                            f"column ({len(axes['columns'][1])})")
     values = []
     seen = set()
     for i, cell in enumerate(entry["cells"] or []):
@@ -517,17 +578,25 @@ def _table(label: str, entry: Any, path: Path) -> PaperTable:
         absent = [k for k in metrics if k not in cell]
         if absent:
             raise DataError(f"{at}: no value for {', '.join(absent)} (null where not entered)")
+        note = " ".join(str(cell["note"]).split()) if cell.get("note") else None
         for key, metric in metrics.items():
-            values.append(PaperValue(label, row, column, metric, _printed(cell[key], f"{at}, {key}"), match,
-                                     cell.get("baseline"), counterpart))
+            printed = _printed(cell[key], f"{at}, {key}")
+            if printed is None and entry["checked"]:
+                raise DataError(f"{at}, {key}: no value, but the table is checked: true (enter it from the paper)")
+            values.append(PaperValue(label, row, column, metric, printed, match, cell.get("baseline"),
+                                     counterpart, note))
     if not values:
         raise DataError(f"{where}: no cells")
+    paper_n_train = entry.get("paper_n_train")
+    if paper_n_train is not None and (not isinstance(paper_n_train, int) or "n_train" in setting):
+        raise DataError(f"{where}: paper_n_train should be a number of pairs, given where the setting selects the "
+                        f"size otherwise (not by n_train); got {paper_n_train!r}")
     return PaperTable(
         label=label, measures=" ".join(str(entry["measures"]).split()),
-        caption=entry.get("caption"), checked=bool(entry["checked"]),
-        provenance=" ".join(str(entry["provenance"]).split()), where=setting, metrics=metrics,
-        values=tuple(values), per_size=bool(entry.get("per_size", False)),
-        rows=axes.get("rows"), columns=axes.get("columns"),
+        header=tuple(header),
+        checked=bool(entry["checked"]), provenance=" ".join(str(entry["provenance"]).split()), where=setting,
+        metrics=metrics, values=tuple(values), per_size=bool(entry.get("per_size", False)),
+        paper_n_train=paper_n_train, rows=axes.get("rows"), columns=axes.get("columns"), row_labels=row_labels,
     )
 
 
@@ -547,7 +616,7 @@ def _printed(value: Any, at: str) -> str | None:
 
 
 def _check_columns(spec: Mapping[str, Any], at: str) -> None:
-    unknown = [k for k in spec if k not in ID_COLUMNS]
+    unknown = [k for k in spec if k not in _MATCH_COLUMNS]
     if unknown:
         raise DataError(f"{at}: {', '.join(map(repr, unknown))} is not a column of the run table "
-                        f"(columns: {', '.join(ID_COLUMNS)})")
+                        f"(columns: {', '.join(_MATCH_COLUMNS)})")

@@ -1,6 +1,7 @@
 """The training budget: how long a run trains, and when it stops (``budget`` in the experiment configs).
 
-``budget.mode=steps`` (the project default) keeps ``trainer.max_steps``; ``budget.mode=epochs`` sets the epochs,
+``budget.mode=steps`` (the project default, a plain run) keeps ``trainer.max_steps`` as the budget (under the
+authors' rule, counted in validation rounds: :func:`step_rounds`); ``budget.mode=epochs`` sets the epochs,
 the validation interval and the stopping rule from the budget of the run's study: ``budget.tables[budget.study]``,
 written once per protocol in ``conf/protocol/{authors,ours}.yaml`` (any key set directly under ``budget`` wins).
 :func:`check_budget` checks it before any data is read (:func:`geo_transfer.run.prepare.prepare_config`),
@@ -32,7 +33,7 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -100,16 +101,17 @@ def check_epochs(epochs: int | Mapping[Any, int], exact: bool = False) -> list[t
     return None
 
 
-def study_budget(cfg: DictConfig) -> dict[str, Any]:
-    """The budget of a run as a plain dict: ``budget.tables[budget.study]`` (the protocol's entry for the study),
-    overlaid with every non-null key set directly under ``budget`` (``mode`` and ``study`` included).
+def study_budget(cfg: DictConfig, study: str | None = None) -> dict[str, Any]:
+    """The budget of a run as a plain dict: ``budget.tables[budget.study]`` (the protocol's entry for the study, or
+    for ``study`` where given), overlaid with every non-null key set directly under ``budget`` (``mode`` and
+    ``study`` included).
 
     Raises:
         ConfigError: a ``budget.study`` the protocol has no table for.
     """
     budget = _plain(cfg.get("budget") or {})
     tables = budget.pop("tables", None) or {}
-    study = budget.get("study")
+    study = study or budget.get("study")
     out: dict[str, Any] = {}
     if study is not None:
         if study not in tables:
@@ -160,6 +162,11 @@ def check_budget(cfg: DictConfig) -> None:
     spec = study_budget(cfg)
     mode = spec.get("mode", "steps")
     if mode == "steps":
+        if spec.get("stopping") not in (None, *STOPPING_RULES):
+            raise ConfigError(f"budget.stopping={spec['stopping']!r} is unknown; choose one of "
+                              f"{', '.join(STOPPING_RULES)}")
+        if spec.get("stopping") == "authors":
+            step_rounds(cfg)
         return
     if mode != "epochs":
         raise ConfigError(f"budget.mode={mode!r} is unknown; choose steps or epochs")
@@ -191,6 +198,29 @@ def check_budget(cfg: DictConfig) -> None:
                               f"window, threshold") from None
 
 
+#: The Trainer keys that ``budget.mode=epochs`` sets (:func:`apply_budget`): a command line that sets one is refused.
+BUDGET_SETS = ("trainer.max_epochs", "trainer.max_steps", "trainer.val_check_interval", "trainer.check_val_every_n_epoch")
+
+
+def check_budget_overrides(cfg: DictConfig, overrides: Sequence[str]) -> None:
+    """Refuse a command-line override of a Trainer key that the budget sets (:data:`BUDGET_SETS`), which would be
+    silently replaced: ``experiment=rigid_grid trainer.max_steps=10`` would train the grid's epochs.
+
+    Raises:
+        ConfigError: naming the override, the budget that wins and how to change it.
+    """
+    if not cfg.get("budget") or study_budget(cfg).get("mode", "steps") != "epochs":
+        return
+    for override in overrides:
+        key = str(override).lstrip("+~").split("=", 1)[0]
+        if key in BUDGET_SETS:
+            study = OmegaConf.select(cfg, "budget.study", default=None)
+            raise ConfigError(
+                f"{override} cannot take effect: budget.mode=epochs{f' (budget.study={study})' if study else ''} sets "
+                f"{', '.join(BUDGET_SETS)} from the budget's epochs; give budget.epochs=<epochs> for another length, "
+                f"or budget.mode=steps to train by trainer.max_steps")
+
+
 def apply_budget(cfg: DictConfig, n_train: int) -> None:
     """Set the Trainer's length and stopping from the run's budget (in place; nothing to do without one), once
     the training set's size is known; every value was checked before any data was read (:func:`check_budget`,
@@ -214,6 +244,14 @@ def apply_budget(cfg: DictConfig, n_train: int) -> None:
         return
     spec = study_budget(cfg)
     if spec.get("mode", "steps") == "steps":
+        rounds = step_rounds(cfg) if spec.get("stopping") == "authors" else 0
+        if rounds:
+            steps_spec = study_budget(cfg, plain_study(cfg))
+            with open_dict(cfg):
+                cfg.trainer.max_steps = int(cfg.trainer.max_steps) * int(steps_spec.get("max_factor", 2))
+                cfg.budget.rounds = rounds  # N, for budget_callbacks (max_steps is now the loop's cap)
+            log.info("budget: %d validation rounds of %d steps (trainer.max_steps), up to %d steps, stopping: authors",
+                     rounds, int(cfg.trainer.val_check_interval), int(cfg.trainer.max_steps))
         return
     key, exact = size_of(cfg, spec, n_train)
     n_epochs = epochs_for(key, spec["epochs"], exact)
@@ -242,19 +280,65 @@ def budget_callbacks(cfg: DictConfig, n_train: int) -> list:
     (it also records, for every rule, whether the run met the authors' not-learning criterion); none otherwise."""
     if not cfg.get("budget"):
         return []
-    spec = study_budget(cfg)
-    if spec.get("mode", "steps") != "epochs":
-        return []
-    key, exact = size_of(cfg, spec, n_train)
     from geo_transfer.run.stopping import BudgetMonitor, NotLearning, StoppingRule
 
+    spec = study_budget(cfg)
+    if spec.get("mode", "steps") != "epochs":
+        # a step budget: the authors' rule counts validation rounds (apply_budget has doubled trainer.max_steps)
+        rounds = (spec.get("rounds") or step_rounds(cfg)) if spec.get("stopping") == "authors" else 0
+        if not rounds:
+            return []
+        num, unit, stops, spec = rounds, "validations", True, study_budget(cfg, plain_study(cfg))
+    else:
+        key, exact = size_of(cfg, spec, n_train)
+        num, unit = epochs_for(key, spec["epochs"], exact), "epochs"
+        stops = spec.get("stopping", "early_stopping") == "authors"
     rule = StoppingRule(
-        num_epochs=epochs_for(key, spec["epochs"], exact),
+        num_epochs=num,
         min_share=min_share(spec, OmegaConf.select(cfg, "backbone.name", default=None)),
         not_learning=NotLearning(**spec["not_learning"]) if spec.get("not_learning") else None,
-        stops=spec.get("stopping", "early_stopping") == "authors",
+        stops=stops,
     )
-    return [BudgetMonitor(rule)]
+    return [BudgetMonitor(rule, unit=unit)]
+
+
+def plain_study(cfg: DictConfig) -> str | None:
+    """The study whose rule constants (``min_share``, ``not_learning``, ``max_factor``) a run on a step budget
+    takes: ``budget.study`` when given, else the task's (``rigid``; F: ``flyingthings`` for FlyingThings3D data,
+    else ``kitti``), where the protocol has a table for it."""
+    study = OmegaConf.select(cfg, "budget.study", default=None)
+    if study is None:
+        task = OmegaConf.select(cfg, "task.name", default=None)
+        target = str(OmegaConf.select(cfg, "data._target_", default="") or "")
+        study = "rigid" if task == "rigid" else "flyingthings" if "flyingthings" in target else "kitti"
+    tables = OmegaConf.select(cfg, "budget.tables", default=None) or {}
+    return study if study in tables else None
+
+
+def step_rounds(cfg: DictConfig) -> int:
+    """``N`` of the authors' rule on a step budget (a plain run, ``budget.mode=steps``): the validation rounds in
+    ``trainer.max_steps``, ``max_steps // val_check_interval``. Their rule counts epochs, each validated once; a
+    step budget validates every ``val_check_interval`` steps, and each validation counts as one of their epochs.
+    The Trainer may then run ``max_factor`` (2) times ``max_steps``, as their loop runs ``2 N`` epochs. ``0`` when
+    no validation falls within the budget (the rule has nothing to read; the run trains ``max_steps``), and for a
+    zero-shot run or ``max_steps=0`` (refused later, :func:`geo_transfer.run.prepare.check_training_length`).
+
+    Raises:
+        ConfigError: a step budget without a positive ``trainer.max_steps`` or an integer
+            ``trainer.val_check_interval`` (steps) under the authors' rule.
+    """
+    steps = OmegaConf.select(cfg, "trainer.max_steps", default=None)
+    every = OmegaConf.select(cfg, "trainer.val_check_interval", default=None)
+    per_epoch = OmegaConf.select(cfg, "trainer.check_val_every_n_epoch", default=None)
+    if cfg.get("zero_shot") or steps == 0:  # nothing trains (check_training_length refuses max_steps=0)
+        return 0
+    ok = lambda v: isinstance(v, int) and not isinstance(v, bool) and v > 0  # noqa: E731
+    if not ok(steps) or not ok(every) or per_epoch is not None:
+        raise ConfigError(f"budget.stopping=authors on a step budget (budget.mode=steps) counts validations every "
+                          f"trainer.val_check_interval steps within trainer.max_steps; got max_steps={steps!r}, "
+                          f"val_check_interval={every!r}, check_val_every_n_epoch={per_epoch!r}: give both in steps "
+                          f"(check_val_every_n_epoch=null), or budget.stopping=none for the whole max_steps")
+    return steps // every
 
 
 def _plain(value: Any) -> Any:

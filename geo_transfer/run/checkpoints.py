@@ -1,12 +1,12 @@
-"""Checkpoint files: written atomically with a free-space check (:class:`AtomicCheckpointIO`), and the
-checkpoint callbacks' bookkeeping of a run directory that was moved or copied (:class:`RestoreCheckpointPaths`).
+"""Checkpoint files: written atomically with a free-space check (:class:`AtomicCheckpointIO`), ``last.ckpt`` of the
+weights at the end of training (:class:`FinalCheckpoint`), and the checkpoint callbacks' bookkeeping of a run
+directory that was moved or copied (:class:`RestoreCheckpointPaths`).
 
 Reading a checkpoint, and the configs it stores, is :mod:`geo_transfer.run.stored_config`.
 """
 
 from __future__ import annotations
 
-import errno
 import logging
 import os
 import shutil
@@ -15,9 +15,10 @@ from typing import Any
 
 import lightning as L
 import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from geo_transfer.errors import DataError
+from geo_transfer.errors import DataError, is_no_space, no_space_error
 
 log = logging.getLogger(__name__)
 
@@ -41,9 +42,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         need = checkpoint_bytes(checkpoint)
-        free = shutil.disk_usage(path.parent).free
-        if free < need:
-            raise _no_space(path, need, free)
+        if shutil.disk_usage(path.parent).free < need:
+            raise _no_space(path, need)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
             with open(tmp, "wb") as f:
@@ -51,8 +51,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             os.replace(tmp, path)
         except BaseException as e:  # a failed or interrupted write leaves no temporary file behind
             tmp.unlink(missing_ok=True)
-            if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
-                raise _no_space(path, need, shutil.disk_usage(path.parent).free) from None
+            if is_no_space(e):
+                raise _no_space(path, need) from None
             raise
 
 
@@ -67,10 +67,29 @@ def checkpoint_bytes(checkpoint: Any) -> int:
     return 0
 
 
-def _no_space(path: Path, need: int, free: int) -> DataError:
-    return DataError(f"no space left in {path.parent} for checkpoint {path.name}: it needs about "
-                     f"{need / 2**20:.0f} MiB and {free / 2**20:.0f} MiB are free; free some space there, or give "
-                     f"the run a directory on a larger disk (hydra.run.dir, paths.log_dir)")
+def _no_space(path: Path, need: int) -> DataError:
+    return no_space_error(path, "checkpoint", need, "free some space there, or give the run a directory on a larger "
+                                                    "disk (hydra.run.dir, paths.log_dir)")
+
+
+class FinalCheckpoint(L.Callback):
+    """When training ends, every checkpoint callback without a monitor (``last.ckpt``, conf/callbacks/default.yaml
+    ``last``) saves the weights as they are, unless it saved at this very step.
+
+    Those callbacks save at each validation only, so a run whose ``trainer.max_steps`` is not a multiple of
+    ``trainer.val_check_interval`` kept the weights of its last validation in ``last.ckpt``, and ``test.ckpt=last``
+    (the authors' protocol: the model at the end of training) tested them, throwing the later steps away; a run
+    shorter than one interval had no checkpoint at all (nothing to resume its test from, nothing for
+    ``evaluate.py``). The saving is Lightning's own (the file names, the callback's record, its rule against
+    saving twice at one step), through :class:`AtomicCheckpointIO`."""
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        for cb in trainer.checkpoint_callbacks:
+            if (isinstance(cb, ModelCheckpoint) and cb.monitor is None and cb.save_top_k != 0
+                    and not cb._should_skip_saving_checkpoint(trainer)):
+                cb._save_none_monitor_checkpoint(trainer, cb._monitor_candidates(trainer))
+                log.info("the weights at the end of training (step %d): %s", trainer.global_step,
+                         cb.best_model_path)
 
 
 # --- a run directory that was moved or copied ------------------------------------------------------------------

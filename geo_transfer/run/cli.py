@@ -1,4 +1,6 @@
-"""Error handling shared by ``train.py`` and ``evaluate.py``."""
+"""Error handling shared by ``train.py`` and ``evaluate.py``: one ``error:`` line and exit status 2 for bad input,
+whether Hydra finds it while composing the config (:func:`hydra_command`, :func:`composition_error`) or the run does
+(:func:`run_main`), and the exit status of a sweep with failed jobs (:class:`SweepFailed`)."""
 
 from __future__ import annotations
 
@@ -8,9 +10,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict
 
-from geo_transfer.errors import GeoTransferError, report_user_error
+from geo_transfer.errors import ConfigError, GeoTransferError, report_user_error
 from geo_transfer.run.lock import is_global_zero
 from geo_transfer.run.record import METRICS_FILE
 
@@ -26,8 +28,9 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
 
     A single run that fails on bad input (:class:`geo_transfer.errors.GeoTransferError`) prints the
     message and exits with status 2; any other exception is a bug: it propagates with its traceback
-    (exit status 1). In a multirun, a failed job has written its ``failed.json`` and the sweep goes on
-    with the others.
+    (exit status 1). In a multirun, a failed job has written its ``failed.json``; its error is logged and
+    re-raised, so that Hydra records the job as failed, and the sweep goes on with the others
+    (:class:`hydra_plugins.geo_transfer_launcher.sweeper.CountingSweeper` counts them at its end).
     Returns the first test metric (for Hydra sweepers).
     """
     from hydra.core.hydra_config import HydraConfig
@@ -43,12 +46,12 @@ def run_main(fn: Callable[[DictConfig], dict], cfg: DictConfig) -> float | None:
         _restore_finished_record()
         if multirun:
             log.error("job %s failed: %s", hc.job.num, e)
-            return None
-        sys.exit(report_user_error(e))
+        else:
+            sys.exit(report_user_error(e))
+        raise
     except Exception:
         if multirun:
             log.exception("job %s failed", hc.job.num)
-            return None
         raise
     _restore_finished_record()
     if not multirun and is_global_zero():
@@ -80,16 +83,19 @@ def summary(metrics: dict) -> str:
             row += f"   {v / r:>.3f}" if r else "   -"
         lines.append(row)
     run_dir = metrics.get("run_dir")
-    if run_dir:
-        lines += ["", f"run directory: {run_dir}  (metrics.json, checkpoints/)",
-                  f"TensorBoard:   tensorboard --logdir {run_dir}/tb"]
+    if run_dir:  # what the run wrote there: an evaluation has no checkpoints/, a run with logger=none no tb/
+        kept = ", ".join([METRICS_FILE, *(f"{d}/" for d in ("checkpoints", "tb") if (Path(run_dir) / d).is_dir())])
+        lines += ["", f"run directory: {run_dir}  ({kept})"]
+        if (Path(run_dir) / "tb").is_dir():
+            lines.append(f"TensorBoard:   tensorboard --logdir {run_dir}/tb")
     return "\n".join(lines)
 
 
 class CheckRunDirectory(Callback):
     """Stop with one ``error:`` line when the run (or sweep) directory cannot be written, before Hydra
-    fails on it with a traceback, or when another live process runs in it (its ``run.lock``), before Hydra
-    rewrites that run's ``.hydra/`` (``hydra.callbacks.run_dir`` in ``conf/hydra/default.yaml``)."""
+    fails on it with a traceback, or when another live process runs in it (its ``run.lock``), or when ``evaluate.py``
+    is given a training run's directory, before Hydra rewrites that run's ``.hydra/`` (``hydra.callbacks.run_dir`` in
+    ``conf/hydra/default.yaml``)."""
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         self._check(config.hydra.run.dir, "hydra.run.dir")
@@ -99,6 +105,13 @@ class CheckRunDirectory(Callback):
             check_unlocked(Path(config.hydra.run.dir))
         except RunLockedError as e:
             sys.exit(report_user_error(e))
+        if OmegaConf.select(config, "hydra.job.config_name") == "eval":  # before Hydra writes .hydra/ and evaluate.log
+            from geo_transfer.run.record import refuse_training_run_dir
+
+            try:
+                refuse_training_run_dir(Path(config.hydra.run.dir))
+            except GeoTransferError as e:
+                sys.exit(report_user_error(e))
         _keep_finished_record(Path(config.hydra.run.dir), config.hydra.output_subdir)
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
@@ -150,3 +163,78 @@ def _restore_finished_record() -> None:
                 path.write_bytes(data)
     except OSError as e:
         log.warning("could not restore %s: %s", metrics.parent, e)
+
+
+# --- the command line around Hydra ------------------------------------------------------------------------------
+
+
+class SweepFailed(GeoTransferError):
+    """Jobs of a ``-m`` sweep failed (each has its ``failed.json``): the sweep exits with :attr:`status`, 2 when
+    every failure was bad input (:class:`GeoTransferError`), 1 when any was a bug."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def composition_errors() -> tuple[type[Exception], ...]:
+    """What Hydra raises for a command line it cannot compose a config from: a misspelt key, config group or
+    option, a value it cannot parse, a sweep given without ``-m``."""
+    from hydra.errors import ConfigCompositionException, OverrideParseException
+
+    return ConfigCompositionException, OverrideParseException
+
+
+def composition_error(error: Exception) -> ConfigError:
+    """Hydra's multi-line message of a composition error as one line: its config search path left out, a list of
+    options (``Available options in 'backbone':`` and one per line) joined after its heading."""
+    text = str(error).split("Config search path:")[0]
+    parts: list[str] = []
+    listing = False  # under a heading that ends with ":", the indented lines are its items
+    for line in text.splitlines():
+        item = line.strip()
+        if not item:
+            continue
+        if listing and line[:1].isspace():
+            if not item.startswith("_"):  # _defaults.yaml and the like: shared defaults, not options
+                parts[-1] += (" " if parts[-1].endswith(":") else ", ") + item
+            continue
+        parts.append(item)
+        listing = item.endswith(":")
+    message = ""
+    for part in parts:
+        message += part if not message else (" " if message.endswith(".") else "; ") + part
+    return ConfigError(message)
+
+
+def hydra_command(main: Callable[[], object]) -> None:
+    """Run a ``@hydra.main`` function as the command line (``train.py``, ``evaluate.py``).
+
+    A config that cannot be composed (:func:`composition_errors`) gives one ``error:`` line and exit status 2,
+    as every other bad input does, in place of Hydra's multi-line text and status 1; a sweep with failed jobs
+    gives one line counting them and :attr:`SweepFailed.status`. Hydra has no hook for either: they are caught
+    inside its ``run_and_report``, the one function through which it runs composition and the jobs, so that
+    everything else keeps Hydra's reporting (a bug: its traceback, status 1).
+    """
+    from hydra._internal import utils
+
+    report = utils.run_and_report
+    errors = composition_errors()
+
+    def run_and_report(func: Callable[[], object]) -> object:
+        def run() -> object:
+            try:
+                return func()
+            except errors as e:
+                sys.exit(report_user_error(composition_error(e)))
+            except SweepFailed as e:
+                report_user_error(e)
+                sys.exit(e.status)
+
+        return report(run)
+
+    utils.run_and_report = run_and_report
+    try:
+        main()
+    finally:
+        utils.run_and_report = report

@@ -1,4 +1,4 @@
-"""``model.cache_maps``: train, validate and test on a fixed backbone's feature maps, computed once.
+"""``model.cache_maps``: train, validate and test on a fixed backbone's feature maps, computed once and stored.
 
 With the backbone fixed (``finetune=head_conv`` or ``head``) and every item the same at every epoch (centre
 crops, no jitter), the backbone computes the same maps at every step; computing them once and training the
@@ -6,37 +6,73 @@ encoder's convolutions and the head on them is the same optimization, many times
 (``docs/f_learning.md``: 0.3 s a step on stored maps against 2-3 s through a fixed EfficientNet-Lite0). A run
 that does not meet those conditions is refused before anything is computed, with what to change: training on
 maps of one random crop or jitter would silently train on other data than the config says.
+
+The maps are kept under ``{data.cache_dir}/maps/<stage>-<key>.npy``, one ``(N, 2, D, h, w)`` array per stage
+(the maps of the two views of each pair; any ``D``, ``h``, ``w``: a CNN's 7 x 7 or a ViT's 16 x 16 grid), in
+``model.maps_dtype`` (``float16`` by default: half the memory, the same metrics, docs/performance.md). The key
+(:func:`maps_identity`) is everything the maps depend on and nothing else: the sha256 of the backbone's weights
+as loaded, its config (name, input size, which layer), the storage dtype and the device type, and the data config
+without the keys that change nothing the backbone sees (:data:`NOT_SEEN`): so every seed, head, loss, learning
+rate and sweep job over the same backbone and pairs reads the maps the first one computed, and
+``python -m geo_transfer.data prepare experiment=<grid>`` computes them for a whole grid. They are written through
+the image cache's writer and read through its reader (:func:`~geo_transfer.data.pairs.images.atomic_save_npy`,
+``_load_cached``: atomic, checked on read; stored as the bytes of the maps), built under a
+:class:`~geo_transfer.data.pairs.build_lock.BuildLock` (a second job waits for the first and reads its maps), and
+memory-mapped: a run holds its maps once, in the page cache. Before stored maps are used, the backbone's maps
+of the first training, validation and test pair are computed again and compared with them: maps stored under a
+key that misses something the maps depend on are computed again, with a warning, never trained on.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
-from torch.utils.data import Dataset
+from omegaconf import OmegaConf
+from torch.utils.data import DataLoader, Dataset
 
 from geo_transfer.baselines.sift_ransac import MATCHING_BASELINES
 from geo_transfer.data.pairs.base import EpochItems
+from geo_transfer.data.pairs.build_lock import BuildLock
 from geo_transfer.data.pairs.device_augment import DEVICE_AUGMENT_KEY
+from geo_transfer.data.pairs.images import _load_cached, atomic_save_npy, available_cpus
 from geo_transfer.errors import ConfigError
+from geo_transfer.progress import progress
 
 log = logging.getLogger(__name__)
 
 #: Pairs per backbone call while the maps are computed.
 ENCODE_BATCH = 16
+#: Changes when what a stored file holds changes (its key then changes too).
+MAPS_FORMAT = 1
+#: ``model.maps_dtype``: how the maps are stored and held.
+MAPS_DTYPES = {"float16": np.float16, "float32": np.float32}
+#: ``data`` keys that change nothing the backbone sees, for the items :func:`cache_problems` accepts (loader
+#: settings; the jitter, which an accepted run never applies; where the cache lies).
+NOT_SEEN = ("batch_size", "num_workers", "pin_memory", "augment_on", "jitter", "eval_jitter", "cache_dir")
+#: ``data.correspondences`` keys without an effect on the pairs (the same as on the stored matches).
+NOT_MATCHED = ("threads", "lock_timeout")
+#: ``backbone`` keys whose effect on the maps is all in the weights (which enter the key by their sha256) or none
+#: (what trains: the backbone is fixed).
+NOT_MAPPED = ("pretrained", "weights", "weights_dir", "freeze_blocks", "freeze_stem", "frozen")
+IMAGE_KEYS = ("img1", "img2")
 
 
 class PairMaps(Dataset):
     """The items of a pair dataset with the two images replaced by the fixed backbone's maps ``map1``, ``map2``
-    (``(D, h, w)`` each) and the side of the square images, ``input_side`` (the loss's normalized frame depends on
-    it); every other key (targets, points, intrinsics, ``meta``) as the dataset gives it. Any other attribute is
-    the source dataset's (``fundamental_matrices`` for the constant F, ``records``, ...)."""
+    (``(D, h, w)`` float32 each, from ``maps`` ``(N, 2, D, h, w)`` of any float dtype, possibly memory-mapped)
+    and the side of the square images, ``input_side`` (the loss's normalized frame depends on it); every other
+    key (targets, points, intrinsics, ``meta``) as the dataset gives it. Any other attribute is the source
+    dataset's (``fundamental_matrices`` for the constant F, ``records``, ...)."""
 
-    def __init__(self, source: Dataset, maps1: torch.Tensor, maps2: torch.Tensor, items: list[dict[str, Any]],
-                 side: int) -> None:
-        self.source, self.maps1, self.maps2, self.items, self.side = source, maps1, maps2, items, int(side)
+    def __init__(self, source: Dataset, maps: np.ndarray, items: list[dict[str, Any]], side: int) -> None:
+        self.source, self.maps, self.items, self.side = source, maps, items, int(side)
 
     def __getattr__(self, name: str) -> Any:
         if name == "source":  # not set yet (unpickling): no recursion
@@ -47,7 +83,12 @@ class PairMaps(Dataset):
         return len(self.items)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
-        return {"map1": self.maps1[i], "map2": self.maps2[i], "input_side": self.side, **self.items[i]}
+        m = torch.from_numpy(np.array(self.maps[i], dtype=np.float32))
+        return {"map1": m[0], "map2": m[1], "input_side": self.side, **self.items[i]}
+
+    def views(self, view: int) -> torch.Tensor:
+        """``(N, D, h, w)`` float32: the maps of view ``view`` (0 or 1) of every pair, in memory."""
+        return torch.from_numpy(np.array(self.maps[:, view], dtype=np.float32))
 
 
 def cache_problems(cfg, model, dm) -> list[str]:
@@ -72,7 +113,7 @@ def cache_problems(cfg, model, dm) -> list[str]:
             problems.append(f"the {stage} items are seeded random crops: data.eval_crop=center")
     if not problems:  # any other randomness of a training item: the same item at two epochs must be equal
         epochs = [EpochItems(dm.train_set, 0)[e * len(dm.train_set)] for e in (0, 1)]
-        if not all(torch.equal(epochs[0][k], epochs[1][k]) for k in ("img1", "img2")):
+        if not all(torch.equal(epochs[0][k], epochs[1][k]) for k in IMAGE_KEYS):
             problems.append("training item 0 differs between epochs 0 and 1 (a random transform of every item)")
     if int(cfg.test.get("passes", 1)) > 1:
         problems.append(f"test.passes={cfg.test.passes} averages over random test crops: test.passes=1")
@@ -85,26 +126,162 @@ def cache_problems(cfg, model, dm) -> list[str]:
     return problems
 
 
-@torch.no_grad()
-def dataset_maps(backbone, dataset, device: torch.device) -> PairMaps:
-    """:class:`PairMaps` of every item of ``dataset``, the backbone in eval mode (as a fixed backbone trains)."""
-    maps1, maps2, items = [], [], []
+def weights_sha256(module: torch.nn.Module) -> str:
+    """sha256 of a module's weights and buffers as loaded (names, dtypes, shapes and bytes): the weights the maps
+    come from, whether from a file, a package, an ``init_ckpt`` or a seeded random init."""
+    h = hashlib.sha256()
+    for name, t in sorted(module.state_dict().items()):
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy())
+    return h.hexdigest()
+
+
+def maps_identity(cfg, backbone: torch.nn.Module, device: str) -> dict[str, Any]:
+    """Everything the maps of ``cfg``'s pairs depend on, and nothing else (module docstring)."""
+    data = {k: v for k, v in OmegaConf.to_container(cfg.data, resolve=True).items() if k not in NOT_SEEN}
+    if isinstance(data.get("correspondences"), dict):
+        data["correspondences"] = {k: v for k, v in data["correspondences"].items() if k not in NOT_MATCHED}
+    spec = {k: v for k, v in OmegaConf.to_container(cfg.backbone, resolve=True).items() if k not in NOT_MAPPED}
+    return {"format": MAPS_FORMAT, "dtype": maps_dtype(cfg), "device": device, "data": data,
+            "backbone": {**spec, "class": type(backbone).__name__, "weights_sha256": weights_sha256(backbone)}}
+
+
+def maps_key(identity: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def maps_dtype(cfg) -> str:
+    name = str(cfg.get("model", {}).get("maps_dtype", "float16"))
+    if name not in MAPS_DTYPES:
+        raise ConfigError(f"model.maps_dtype={name!r}: expected one of {sorted(MAPS_DTYPES)}")
+    return name
+
+
+def without_images(dataset: Dataset, i: int) -> dict[str, Any]:
+    """Item ``i`` of ``dataset`` without its images (the dataset's ``item(i, images=False)`` where it has one: no
+    image is read)."""
+    if hasattr(dataset, "item"):
+        return dataset.item(i, images=False)
+    return {k: v for k, v in dataset[i].items() if k not in IMAGE_KEYS}
+
+
+def _image_batch(items: list[dict[str, Any]]) -> tuple[torch.Tensor, list[dict[str, Any]]]:
+    """Collate: the ``2B`` images of ``B`` pairs (first views, then second views) and the rest of each item."""
+    x = torch.cat([torch.stack([it["img1"] for it in items]), torch.stack([it["img2"] for it in items])])
+    return x, [{k: v for k, v in it.items() if k not in IMAGE_KEYS} for it in items]
+
+
+def _owned(obj: Any) -> Any:
+    """``obj`` with every tensor copied out of the shared memory a loader worker sent it in: each such tensor holds
+    a file descriptor for as long as it lives, and the items of a few thousand pairs exhaust the process's limit
+    ("received 0 items of ancdata")."""
+    if isinstance(obj, torch.Tensor):
+        return obj.clone() if obj.is_shared() else obj
+    if isinstance(obj, dict):
+        return {k: _owned(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_owned(v) for v in obj)
+    return obj
+
+
+def encode(backbone, x: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """``(B, 2, D, h, w)`` float32 maps of the ``2B`` images ``x`` (:func:`_image_batch`), as training gives them."""
+    x = x.to(device)
+    if backbone.family == "cnn":  # as Encoder.forward gives them to the backbone
+        x = x.contiguous(memory_format=torch.channels_last)
+    a, b = backbone(x).map.float().chunk(2)
+    return torch.stack([a, b], dim=1).cpu()
+
+
+def compute_maps(backbone, dataset, device: torch.device, dtype: str, what: str, lock: BuildLock | None = None,
+                 workers: int = 0) -> tuple[np.ndarray, list[dict[str, Any]], int]:
+    """The maps ``(N, 2, D, h, w)`` of every pair of ``dataset`` (``dtype``), the items without their images and
+    the images' side; items made by ``workers`` loader processes while the backbone runs here."""
+    loader = DataLoader(dataset, batch_size=ENCODE_BATCH, num_workers=workers, collate_fn=_image_batch)
+    maps, items, side, start = None, [], 0, 0
+    sizes = [min(ENCODE_BATCH, len(dataset) - s) for s in range(0, len(dataset), ENCODE_BATCH)]
+    for x, rest in progress(loader, len(dataset), what, "pairs", log, sizes):
+        m = encode(backbone, x, device)
+        if maps is None:
+            maps = np.empty((len(dataset), *m.shape[1:]), dtype=MAPS_DTYPES[dtype])
+        maps[start : start + len(m)] = m.numpy()
+        start += len(m)
+        items += _owned(rest)
+        side = int(x.shape[-1])
+        if lock is not None:
+            lock.beat()
+    return maps, items, side
+
+
+def _read(path: Path, n: int, shape: tuple[int, ...], dtype: str) -> np.ndarray | None:
+    """The stored ``(n, *shape)`` maps at ``path`` (memory-mapped), or ``None`` (missing or not readable: the image
+    cache's reader, so its checks apply); stored as their bytes, ``(n, 2, D, h, w * itemsize)`` uint8."""
+    item = np.dtype(MAPS_DTYPES[dtype]).itemsize
+    stored = _load_cached(path, (n, *shape[:-1], shape[-1] * item))
+    return None if stored is None else stored.view(MAPS_DTYPES[dtype])
+
+
+def stage_maps(backbone, dataset, device: torch.device, dtype: str, path: Path | None, stage: str,
+               workers: int) -> tuple[PairMaps, bool]:
+    """:class:`PairMaps` of ``dataset`` read from ``path`` or computed (and stored there); ``True`` if read."""
+    what = f"the fixed backbone's maps of the {stage} pairs"
+    x, _ = _image_batch([dataset[0]])
+    probe = encode(backbone, x, device)[0].numpy().astype(MAPS_DTYPES[dtype])
+    side = int(x.shape[-1])
+
+    def stored() -> np.ndarray | None:
+        maps = _read(path, len(dataset), probe.shape, dtype)
+        if maps is None:
+            return None
+        scale = float(np.abs(probe).max()) or 1.0
+        if np.allclose(maps[0].astype(np.float32), probe.astype(np.float32), rtol=1e-2, atol=1e-2 * scale):
+            return maps
+        log.warning("the stored maps %s differ from the backbone's maps of %s pair 0: computing them again", path,
+                    stage)
+        return None
+
+    if path is not None and (maps := stored()) is not None:
+        return PairMaps(dataset, maps, [without_images(dataset, i) for i in range(len(dataset))], side), True
+    if path is None:
+        return PairMaps(dataset, *compute_maps(backbone, dataset, device, dtype, what, workers=workers)), False
+    with BuildLock(path.with_name(f".{path.name}.lock"), what=what + f" ({path})") as lock:
+        if (maps := stored()) is not None:  # stored while this run waited
+            return PairMaps(dataset, maps, [without_images(dataset, i) for i in range(len(dataset))], side), True
+        maps, items, side = compute_maps(backbone, dataset, device, dtype, what, lock, workers)
+        atomic_save_npy(path, maps.view(np.uint8))
+    del maps
+    return PairMaps(dataset, _read(path, len(dataset), probe.shape, dtype), items, side), False
+
+
+def stored_maps(cfg, model, dm) -> tuple[dict[str, PairMaps], dict[str, Any]]:
+    """:class:`PairMaps` of ``dm``'s training, validation and test sets, read or computed (module docstring), and
+    what was done (``key``, ``read``: the stages read, ``computed``, ``seconds``)."""
+    t0 = time.time()
+    on_gpu = torch.cuda.is_available() and cfg.trainer.get("accelerator") in ("gpu", "cuda", "auto")
+    device = torch.device("cuda" if on_gpu else "cpu")
+    dtype = maps_dtype(cfg)
+    backbone = model.backbone
+    key = maps_key(maps_identity(cfg, backbone, device.type))
+    folder = Path(cfg.data.cache_dir) / "maps" if cfg.data.get("cache_dir") else None
+    # Items are cheap beside the backbone (cropped from the image cache): one process makes them while the backbone
+    # uses the other cores; a GPU needs more.
+    workers = min(8, available_cpus() - 1) if on_gpu else min(1, available_cpus() - 1)
+    out, done = {}, {"key": key, "read": [], "computed": []}
     was_training = backbone.training
-    backbone.eval()
+    backbone.to(device).eval()
     try:
-        for start in range(0, len(dataset), ENCODE_BATCH):
-            chunk = [dataset[i] for i in range(start, min(start + ENCODE_BATCH, len(dataset)))]
-            x = torch.cat([torch.stack([it["img1"] for it in chunk]), torch.stack([it["img2"] for it in chunk])])
-            x = x.to(device)
-            if backbone.family == "cnn":  # as Encoder.forward gives them to the backbone
-                x = x.contiguous(memory_format=torch.channels_last)
-            a, b = backbone(x).map.float().chunk(2)
-            maps1.append(a.cpu())
-            maps2.append(b.cpu())
-            items += [{k: v for k, v in it.items() if k not in ("img1", "img2")} for it in chunk]
+        with torch.no_grad():
+            for stage, ds in (("train", dm.train_set), ("val", dm.val_set), ("test", dm.test_set)):
+                path = None if folder is None else folder / f"{stage}-{key}.npy"
+                out[stage], read = stage_maps(backbone, ds, device, dtype, path, stage,
+                                              workers if len(ds) > 4 * ENCODE_BATCH else 0)
+                done["read" if read else "computed"].append(stage)
     finally:
         backbone.train(was_training)
-    return PairMaps(dataset, torch.cat(maps1).contiguous(), torch.cat(maps2).contiguous(), items, int(x.shape[-1]))
+        model.backbone.to("cpu")
+    done["seconds"] = time.time() - t0
+    return out, done
 
 
 def cache_maps(cfg, model, dm) -> None:
@@ -118,15 +295,10 @@ def cache_maps(cfg, model, dm) -> None:
     if problems:
         raise ConfigError("model.cache_maps=true needs a fixed backbone on items that are the same at every "
                           "epoch:\n  - " + "\n  - ".join(problems))
-    t0 = time.time()
-    on_gpu = torch.cuda.is_available() and cfg.trainer.get("accelerator") in ("gpu", "cuda", "auto")
-    device = torch.device("cuda" if on_gpu else "cpu")
-    backbone = model.backbone.to(device)
-    try:
-        dm.train_set, dm.val_set, dm.test_set = (dataset_maps(backbone, ds, device)
-                                                 for ds in (dm.train_set, dm.val_set, dm.test_set))
-    finally:
-        model.backbone.to("cpu")
-    pairs = {"train": len(dm.train_set), "val": len(dm.val_set), "test": len(dm.test_set)}
-    log.info("model.cache_maps: the fixed backbone's maps %s of %s pairs computed in %.1f s",
-             tuple(dm.train_set.maps1.shape[1:]), pairs, time.time() - t0)
+    maps, done = stored_maps(cfg, model, dm)
+    dm.train_set, dm.val_set, dm.test_set = maps["train"], maps["val"], maps["test"]
+    pairs = {stage: len(m) for stage, m in maps.items()}
+    how = ", ".join(f"{what} {'+'.join(done[what])}" for what in ("read", "computed") if done[what])
+    where = f" ({Path(cfg.data.cache_dir) / 'maps'}, key {done['key']})" if cfg.data.get("cache_dir") else ""
+    log.info("model.cache_maps: the fixed backbone's maps %s of %s pairs (%s) in %.1f s%s",
+             tuple(maps["train"].maps.shape[2:]), pairs, how, done["seconds"], where)

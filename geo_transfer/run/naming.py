@@ -10,7 +10,7 @@ from __future__ import annotations
 import fnmatch
 import hashlib
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,39 @@ NON_IDENTIFYING = (
     "trainer.enable_progress_bar",
     "retry.*",
 )
+#: Config keys that do not change a run's result, for comparing a run's stored config with a new one
+#: (resume, skip: :func:`geo_transfer.run.resume.config_differences`) and the runs of a sweep with each other
+#: (:func:`geo_transfer.results.collect.config_columns`): :data:`NON_IDENTIFYING`, plus keys that follow from where the run lives or only
+#: change what is logged or shown.
+NOT_IN_RESULT = (
+    *NON_IDENTIFYING,
+    "backbone.weights_dir",
+    "callbacks.*.dirpath",          # where checkpoints are written (best and last)
+    "callbacks.lr_monitor.*",
+    "logger",
+    "logger.*",
+    "trainer.log_every_n_steps",
+    "trainer.enable_model_summary",
+    "panel_pairs",
+    "backbone.family",              # registry facts that records written before the registry was their
+    "backbone.mean",                # one source still hold under backbone; they follow from backbone.name
+    "backbone.std",
+)
+def flat_config(node: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested config as ``{dotted key: value}`` (an empty mapping is a value)."""
+    if isinstance(node, Mapping) and node:
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(flat_config(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: node}
+
+
+def in_result(key: str, exclude: Sequence[str] = ()) -> bool:
+    """Whether the flat config key ``key`` can change a run's result (:data:`NOT_IN_RESULT`, and ``exclude``)."""
+    return not any(fnmatch.fnmatchcase(key, pattern) for pattern in (*NOT_IN_RESULT, *exclude))
+
+
 _MAX_NAME = 200  # bytes; file systems allow 255 per path component
 
 

@@ -83,6 +83,7 @@ def ratio_pairs(cfg: DictConfig, ratio: float) -> int | None:
     """Training pairs of a ``data.ratio`` job from the benchmark's sequence lengths (``None``: not KITTI, a frame
     range, or a sequence of unknown length): the authors' window of each training sequence, summed."""
     from geo_transfer.data.kitti.kitti_datamodule import SEQUENCE_FRAMES
+    from geo_transfer.data.kitti.kitti_io import sequence_name
     from geo_transfer.data.pairs.fmatrix_pairs import AUTHORS_MIN_WINDOW
     from geo_transfer.data.pairs.view_pairs import frame_gaps
 
@@ -91,7 +92,7 @@ def ratio_pairs(cfg: DictConfig, ratio: float) -> int | None:
         return None
     total = 0
     for seq in data.train_sequences:
-        frames = SEQUENCE_FRAMES.get(f"{seq:02d}" if isinstance(seq, int) else str(seq))
+        frames = SEQUENCE_FRAMES.get(sequence_name(seq))
         if frames is None:
             return None
         gaps = (0,) if data.get("pairing", "stereo") == "stereo" else frame_gaps(data.get("frame_gap", 1))
@@ -156,7 +157,8 @@ def compose_jobs(overrides: Sequence[str], config_dir: str | os.PathLike = CONF_
     ``hydra`` node left out), in the sweep's order; also what ``python -m geo_transfer.data prepare`` builds for."""
     from hydra import compose, initialize_config_dir
     from hydra.core.override_parser.overrides_parser import OverridesParser
-    from hydra.errors import ConfigCompositionException, OverrideParseException
+
+    from geo_transfer.run.cli import composition_error, composition_errors
 
     os.environ.setdefault("GEO_TRANSFER_ROOT", str(Path(config_dir).resolve().parent))
     base = [o for o in overrides if not _is_sweep(o.partition("=")[2])]
@@ -177,8 +179,8 @@ def compose_jobs(overrides: Sequence[str], config_dir: str | os.PathLike = CONF_
                 for ov in parser.parse_overrides([o for o in job if o not in groups]):
                     OmegaConf.update(cfg, ov.key_or_group, ov.value(), merge=True)
                 jobs.append((run_name(job, NON_IDENTIFYING), cfg))  # the job's directory name in the sweep
-    except (ConfigCompositionException, OverrideParseException) as e:  # a misspelt config group, option or key
-        raise ConfigError(str(e)) from None
+    except composition_errors() as e:  # a misspelt config group, option or key
+        raise composition_error(e) from None
     return jobs
 
 

@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from geo_transfer.errors import ConfigError, DataError, GeoTransferError
-from geo_transfer.run.budget import check_budget
+from geo_transfer.run.budget import check_budget, check_budget_overrides
 
 #: Ranges that the data module draws from and the task normalizes by: they must agree, or targets are
 #: scaled by one and metrics by the other. The task's key is the one to set; the data configs follow it.
@@ -63,19 +63,30 @@ class PreparedRun:
     cfg: DictConfig
     requested: dict | None = None
     init: dict | None = None
+    overrides: Sequence[str] = ()
 
     def read_init(self) -> None:
         """Read the cross-domain source checkpoint (``init_ckpt``, if any) into :attr:`init` and make ``cfg`` build
         its network (:func:`geo_transfer.run.stored_config.adopt_source_model`, which sets ``source``).
 
         Raises:
-            CheckpointError: ``init_ckpt`` cannot be read; ConfigError: it was trained on another task.
+            CheckpointError: ``init_ckpt`` cannot be read; ConfigError: it was trained on another task, or the
+                command line sets a key of the network that the checkpoint's value would overrule
+                (``backbone=<another>``: :func:`~geo_transfer.run.stored_config.check_model_overrides`).
         """
-        from geo_transfer.run.stored_config import CONFIG_KEY, adopt_source_model, load_checkpoint
+        from geo_transfer.run.stored_config import (
+            CONFIG_KEY,
+            adopt_source_model,
+            check_model_overrides,
+            load_checkpoint,
+        )
 
         if self.init is None and self.cfg.get("init_ckpt"):
-            self.init = load_checkpoint(self.cfg.init_ckpt, key="init_ckpt")
-            adopt_source_model(self.cfg, self.init[CONFIG_KEY])  # its network, so also its input normalization
+            init = load_checkpoint(self.cfg.init_ckpt, key="init_ckpt")
+            given = self.cfg.copy()
+            adopt_source_model(self.cfg, init[CONFIG_KEY])  # its network, so also its input normalization
+            check_model_overrides(given, self.cfg, [str(o).lstrip("+").split("=")[0] for o in self.overrides], "init")
+            self.init = init
 
 
 def prepare_config(cfg: DictConfig, stage: str, overrides: Sequence[str] = (), read_init: bool = True) -> PreparedRun:
@@ -112,7 +123,7 @@ def prepare_config(cfg: DictConfig, stage: str, overrides: Sequence[str] = (), r
     check_config(cfg, overrides)
     check_required(cfg)
     check_ddp_launch(cfg.trainer)
-    prepared = PreparedRun(cfg, OmegaConf.to_container(cfg, resolve=True))
+    prepared = PreparedRun(cfg, OmegaConf.to_container(cfg, resolve=True), overrides=tuple(overrides))
     if read_init:
         prepared.read_init()
     return prepared
@@ -194,7 +205,9 @@ def check_config(cfg: DictConfig, overrides: Sequence[str] = (), *, training: bo
     check_numbers(cfg, overrides)
     if training:
         check_budget(cfg)
+        check_budget_overrides(cfg, overrides)
     check_added_keys(cfg, overrides)
+    check_deleted_keys(cfg, overrides)
     check_ranges(cfg)
     check_task_data(cfg)
     if training or cfg.get("ckpt_path"):  # a network is built (not for baseline=... evaluations)
@@ -268,6 +281,40 @@ def check_added_keys(cfg: DictConfig, overrides: Sequence[str]) -> None:
         where = f"{parent} has " if parent else "top-level keys are "
         raise ConfigError(
             f"{text} adds a key that nothing reads{hint}; {where}{', '.join(siblings) or 'no such entries'}")
+
+
+def check_deleted_keys(cfg: DictConfig, overrides: Sequence[str]) -> None:
+    """A ``~key`` override may delete an entry of a free-form group (:data:`OPEN_KEYS`: ``~callbacks.early_stopping``,
+    ``~logger.tensorboard``) or a config group choice (``~scheduler``), never a key that code reads: the code would
+    take its own default, which neither the config nor the run's record shows (``~data.tile_stride``)."""
+    for override in overrides:
+        text = str(override)
+        if not text.startswith("~"):
+            continue
+        key = text[1:].split("=", 1)[0]
+        if "." not in key or any(key == k or key.startswith(k + ".") for k in OPEN_KEYS):
+            continue
+        parent, _, leaf = key.rpartition(".")
+        default = _default_of(OmegaConf.select(cfg, parent, default=None), leaf)
+        taken = f"its own default {leaf}={default!r}" if default is not inspect.Parameter.empty else "a default"
+        raise ConfigError(f"{text} cannot take effect as meant: the code that reads {parent} would take {taken}, "
+                          f"which no config or record shows; set {key}=<value> instead")
+
+
+def _default_of(node: Any, name: str) -> Any:
+    """The default of argument ``name`` of the class that config ``node`` instantiates (``_target_``), along its
+    class hierarchy; ``inspect.Parameter.empty`` when there is none to find."""
+    target = node.get("_target_") if OmegaConf.is_dict(node) else None
+    if not target:
+        return inspect.Parameter.empty
+    from hydra.utils import get_class
+
+    for klass in get_class(target).__mro__:
+        init = klass.__dict__.get("__init__")
+        param = inspect.signature(init).parameters.get(name) if init is not None else None
+        if param is not None:
+            return param.default
+    return inspect.Parameter.empty
 
 
 def _init_params(target: str | None) -> set[str] | None:

@@ -58,8 +58,10 @@ test                   object        ``{metric: number}`` test metrics in the ta
 val_best               object | null ``{metric: number}``: the checkpoint monitor's best validation value (the
                                      checkpoint tested with ``test.ckpt=best``), e.g. ``{"sed": 1.9}``
 baselines              object | null ``{baseline: {metric: number}}`` on the same test pairs
-training               object | null the training length and stopping (``budget.mode=epochs``):
-                                     ``{"epochs_budget": int, "epochs_run": int, "stopping": "authors" | "observed",
+training               object | null the training length and stopping (``budget.mode=epochs``, or a step budget
+                                     under the authors' rule, ``budget_unit: validations``):
+                                     ``{"epochs_budget": int, "epochs_run": int, "budget_unit": "epochs" |
+                                     "validations", "stopping": "authors" | "observed",
                                      "stopped_by": "ready_to_break" | "not_learning" | null, "not_learning": bool |
                                      null}``; ``not_learning`` is the authors' criterion, checked once at 2/5 of the
                                      budget (null: not reached, or not an F run) whatever the stopping rule
@@ -81,7 +83,9 @@ before that rule) is read as non-finite (:class:`NonFiniteRecordError`), never a
 
 ``failed.json`` (:class:`FailureRecord`)
 ----------------------------------------
-``{"exception": "Type: message", "traceback": str, "overrides": [str], "config": object}`` (the config unresolved).
+``{"exception": "Type: message", "traceback": str, "overrides": [str], "config": object, "result": object | null}``
+(the config unresolved). ``result`` is what a run measured when its ``metrics.json`` could not be written (a full
+disk): ``{"test", "val_best", "baselines", "checkpoint"}`` as in ``metrics.json``; null otherwise.
 
 ``interrupted.json`` (:class:`InterruptedRecord`)
 -------------------------------------------------
@@ -104,7 +108,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from geo_transfer.errors import DataError
+from geo_transfer.errors import ConfigError, DataError, is_no_space, no_space_error
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +119,16 @@ INTERRUPTED_FILE = "interrupted.json"
 
 class RecordError(DataError):
     """A ``metrics.json`` or ``failed.json`` that cannot be read as a record; the message names the file."""
+
+
+class UnwrittenRecordError(DataError):
+    """A ``metrics.json`` that could not be written (a full disk). ``result`` is what the run measured
+    (:meth:`RunRecord.result`), which ``failed.json`` keeps; the message names the directory, the space and the test
+    metrics."""
+
+    def __init__(self, message: str, result: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 class NonFiniteRecordError(RecordError):
@@ -134,16 +148,21 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
     Raises:
         ValueError: ``data`` holds a ``NaN`` or infinite number (the file would not be strict JSON); nothing is
             written.
+        DataError: the disk is full (:func:`~geo_transfer.errors.no_space_error`: the directory and the space);
+            nothing is written, an earlier file at ``path`` is kept.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(data, indent=2, default=_json_default, allow_nan=False) + "\n"
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp.write_text(text)
         os.replace(tmp, path)
-    except BaseException:  # a failed write leaves no temporary file behind
+    except BaseException as e:  # a failed write leaves no temporary file behind
         tmp.unlink(missing_ok=True)
+        if is_no_space(e):
+            raise no_space_error(path, "the record", len(text.encode()), "free some space there, or give the run a "
+                                 "directory on a larger disk (hydra.run.dir)") from None
         raise
 
 
@@ -247,10 +266,26 @@ class RunRecord:
         return out
 
     def write(self, run_dir: Path) -> Path:
-        """Write ``<run_dir>/metrics.json`` atomically; returns its path."""
+        """Write ``<run_dir>/metrics.json`` atomically; returns its path.
+
+        Raises:
+            UnwrittenRecordError: the disk is full; the error holds the test result (:meth:`result`), and its
+                message the test metrics, so neither is lost with the file.
+        """
         path = Path(run_dir) / METRICS_FILE
-        write_json(path, self.to_dict())
+        d = self.to_dict()
+        try:
+            write_json(path, d)
+        except DataError as e:
+            numbers = ", ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}" for k, v in d["test"].items())
+            raise UnwrittenRecordError(f"{e}. The test result it would have held: {numbers} (all of it in "
+                                       f"{FAILED_FILE}, when that could be written)", self.result()) from None
         return path
+
+    def result(self) -> dict[str, Any]:
+        """What a run measured, without its description: ``test``, ``val_best``, ``baselines``, ``checkpoint``."""
+        d = self.to_dict()
+        return {k: d[k] for k in ("test", "val_best", "baselines", "checkpoint")}
 
     @classmethod
     def from_dict(cls, data: Any, where: Path | str = METRICS_FILE) -> RunRecord:
@@ -321,6 +356,19 @@ def completed_record(run_dir: Path) -> RunRecord | None:
         return None
 
 
+def training_run_files(run_dir: Path) -> list[str]:
+    """What in ``run_dir`` only a training run writes: ``checkpoints/``, a ``metrics.json`` that holds its config
+    (an evaluation's holds none), a ``failed.json``. ``evaluate.py`` writes into none of these directories."""
+    run_dir = Path(run_dir)
+    found = ["checkpoints/"] if any((run_dir / "checkpoints").glob("*.ckpt")) else []
+    record = completed_record(run_dir)
+    if record is not None and record.config is not None:
+        found.append(f"{METRICS_FILE} of a training run")
+    if (run_dir / FAILED_FILE).is_file():
+        found.append(FAILED_FILE)
+    return found
+
+
 @dataclass
 class FailureRecord:
     """The content of ``failed.json``: why a run stopped."""
@@ -329,6 +377,7 @@ class FailureRecord:
     traceback: str = ""
     overrides: list[str] | None = None
     config: dict[str, Any] | None = field(default=None, repr=False)
+    result: dict[str, Any] | None = None
 
     def write(self, run_dir: Path) -> Path:
         """Write ``<run_dir>/failed.json`` atomically; returns its path. A non-finite number in the config (the
@@ -344,7 +393,8 @@ class FailureRecord:
         overrides = data.get("overrides")
         return cls(exception=str(data.get("exception", "")), traceback=str(data.get("traceback", "")),
                    overrides=[str(o) for o in overrides] if isinstance(overrides, list) else None,
-                   config=data.get("config") if isinstance(data.get("config"), Mapping) else None)
+                   config=data.get("config") if isinstance(data.get("config"), Mapping) else None,
+                   result=data.get("result") if isinstance(data.get("result"), Mapping) else None)
 
 
 @dataclass
@@ -432,3 +482,16 @@ def _check_integer(value: Any, key: str, where: Path | str) -> None:
         return
     if isinstance(value, bool) or not isinstance(value, int):
         raise RecordError(f"{where}: {key!r} should be an integer, got {value!r}")
+
+
+def refuse_training_run_dir(out: Path) -> None:
+    """Stop ``evaluate.py`` before it writes anything into a training run's directory (its ``metrics.json`` would
+    replace the run's record, and Hydra its ``.hydra/``).
+
+    Raises:
+        ConfigError: ``out`` holds what only a training run writes (:func:`~geo_transfer.run.record.training_run_files`).
+    """
+    found = training_run_files(out)
+    if found:
+        raise ConfigError(f"{out} is a training run's directory ({', '.join(found)}): evaluate.py never writes "
+                          f"into one; give it a directory of its own (another hydra.run.dir, or none: a new one)")

@@ -5,7 +5,6 @@ scratch (:func:`prepare_run`), with the config of a completed run or of a checkp
 
 from __future__ import annotations
 
-import fnmatch
 import logging
 import os
 from collections.abc import Mapping
@@ -15,7 +14,7 @@ from typing import Any
 
 from geo_transfer.errors import ConfigError
 from geo_transfer.run.lock import is_global_zero
-from geo_transfer.run.naming import NON_IDENTIFYING
+from geo_transfer.run.naming import flat_config, in_result
 from geo_transfer.run.record import FAILED_FILE, INTERRUPTED_FILE, METRICS_FILE, completed_record
 from geo_transfer.run.stored_config import upgrade
 
@@ -23,23 +22,6 @@ log = logging.getLogger(__name__)
 
 LAST_CKPT = "last.ckpt"
 
-#: Config keys that do not change a run's result, for comparing a run's stored config with a new one
-#: (resume, skip): :data:`NON_IDENTIFYING`, plus keys that follow from where the run lives or only
-#: change what is logged or shown.
-NOT_IN_RESULT = (
-    *NON_IDENTIFYING,
-    "backbone.weights_dir",
-    "callbacks.*.dirpath",          # where checkpoints are written (best and last)
-    "callbacks.lr_monitor.*",
-    "logger",
-    "logger.*",
-    "trainer.log_every_n_steps",
-    "trainer.enable_model_summary",
-    "panel_pairs",
-    "backbone.family",              # registry facts that records written before the registry was their
-    "backbone.mean",                # one source still hold under backbone; they follow from backbone.name
-    "backbone.std",
-)
 #: Trainer keys that the epoch budget (:func:`geo_transfer.run.budget.apply_budget`) derives from ``budget``
 #: when ``budget.mode=epochs``.
 BUDGET_DERIVED = ("trainer.max_epochs", "trainer.max_steps", "trainer.check_val_every_n_epoch",
@@ -65,28 +47,17 @@ class RunPlan:
 
 
 
-def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(node, Mapping) and node:
-        out: dict[str, Any] = {}
-        for k, v in node.items():
-            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
-        return out
-    return {prefix: node}
-
-
 def config_differences(stored: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     """The result-changing settings in which two resolved configs differ, as ``key: old -> new``.
 
     Keys matching :data:`NOT_IN_RESULT` are left out, and so are the trainer keys the budget derives
     (:data:`BUDGET_DERIVED`) when both configs train a ``budget.mode=epochs`` budget.
     """
-    a, b = _flatten(stored), _flatten(new)
-    exclude = list(NOT_IN_RESULT)
-    if a.get("budget.mode") == "epochs" and b.get("budget.mode") == "epochs":
-        exclude += BUDGET_DERIVED
+    a, b = flat_config(stored), flat_config(new)
+    exclude = BUDGET_DERIVED if a.get("budget.mode") == "epochs" and b.get("budget.mode") == "epochs" else ()
     diffs = []
     for key in sorted(set(a) | set(b)):
-        if any(fnmatch.fnmatchcase(key, pattern) for pattern in exclude):
+        if not in_result(key, exclude):
             continue
         if a.get(key, "<absent>") != b.get(key, "<absent>"):
             diffs.append(f"{key}: {a.get(key, '<absent>')} -> {b.get(key, '<absent>')}")
@@ -156,7 +127,8 @@ def prepare_run(out: Path, ckpt_dir: Path, *, force: bool = False, resume: bool 
                 config: Mapping[str, Any] | None = None) -> RunPlan:
     """Decide whether a job is skipped, resumed or trained from scratch, and clean up accordingly.
 
-    - ``metrics.json`` present: the job completed; it is returned without training (``force=true`` re-runs);
+    - ``metrics.json`` present: the job completed; it is returned without training (``force=true`` re-runs); a
+      ``metrics.json`` without a config (``evaluate.py``'s) is refused, never taken for this job's result;
     - ``checkpoints/last.ckpt`` present and ``resume=true`` (the default): the job was interrupted (killed,
       timed out, preempted, failed); training resumes from that checkpoint;
     - otherwise the job trains from scratch, after removing checkpoints an earlier attempt left behind.
@@ -189,8 +161,13 @@ def prepare_run(out: Path, ckpt_dir: Path, *, force: bool = False, resume: bool 
             metrics_path.unlink(missing_ok=True)
     else:
         record = completed_record(out)
+        if record is not None and record.config is None and config is not None:
+            raise ConfigError(
+                f"{out} already holds a {METRICS_FILE} without a config (an evaluate.py record, or one written before "
+                f"records held their config): it cannot be compared with this run, so it is neither skipped nor "
+                f"replaced; give another run directory, or force=true to discard that result and train this config")
         if record is not None:
-            diffs = config_differences(upgrade(record.config), config) if config and record.config else []
+            diffs = config_differences(upgrade(record.config), config) if config else []
             if diffs:
                 raise ConfigError(
                     f"{out} already holds the result of another config ({'; '.join(diffs)}); give another run "

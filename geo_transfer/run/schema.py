@@ -29,6 +29,8 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from geo_transfer.data.kitti.kitti_io import is_sequence
+from geo_transfer.data.pairs.base import EVAL_REDRAWS, JITTER_VIEWS
 from geo_transfer.data.pairs.correspondences import SED_RESOLUTIONS
 from geo_transfer.data.pairs.device_augment import AUGMENT_ON
 from geo_transfer.data.pairs.fmatrix_pairs import CROPS, PAIRINGS
@@ -174,6 +176,8 @@ RATIO = number(gt=0, max=1)
 PER_SIZE_OR_RATIO = either(POSITIVE, table(POSITIVE, POSITIVE), table(RATIO, POSITIVE))
 SHARE = number(gt=0, max=1)
 NAMES = list_of(text())
+#: KITTI sequences, as numbers or two-digit strings alike ([6] or ["06"]: an unquoted 06 reads as the number 6).
+SEQUENCES = list_of(Type("a number in 0..99 or a two-digit string such as '06'", is_sequence))
 #: A callback (a logger) config or null; its keys are typed one by one below.
 CALLBACK_OR_NULL = Type("a mapping (a callback's config), or null to leave it out",
                         lambda x: x is None or isinstance(x, Mapping), wrong="abc")
@@ -200,6 +204,7 @@ SCHEMA: dict[str, Type] = {
     "panel_pairs": COUNT,
     "model.compile": boolean(),
     "model.cache_maps": boolean(),
+    "model.maps_dtype": choice("float16", "float32"),
     "optim._target_": text(),
     "optim._partial_": boolean(),
     "optim.lr": LEARNING_RATE,
@@ -280,6 +285,8 @@ SCHEMA: dict[str, Type] = {
     "data.eval_crop": choice("center", "random"),
     "data.eval_jitter": boolean(),
     "data.val_window": boolean(),
+    "data.jitter_views": choice(*JITTER_VIEWS),
+    "data.eval_redraw": choice(*EVAL_REDRAWS),
     "data.split": COUNT,
     "data.n_splits": POSITIVE,
     "data.subset_seed": SEED,
@@ -297,6 +304,8 @@ SCHEMA: dict[str, Type] = {
     "data.max_angle_deg": number(gt=0, max=180),
     "data.max_shift_px": number(gt=0),
     "data.outside": choice(*OUTSIDE),
+    "data.fixed_train_pairs": boolean(),
+    "data.jitter": Type("null (no jitter) or the mapping of data.jitter.*", lambda x: x is None or isinstance(x, Mapping)),
     "data.jitter.brightness": number(min=0, max=1),
     "data.jitter.contrast": number(min=0, max=1),
     "data.jitter.blur_prob": number(min=0, max=1),
@@ -316,9 +325,9 @@ SCHEMA: dict[str, Type] = {
     "data.frame_gap": either(POSITIVE, list_of(POSITIVE)),
     "data.frame_range": nullable(list_of(COUNT, 2), " ([start, stop) of the frames used)"),
     "data.min_baseline": number(min=0),
-    "data.train_sequences": NAMES,
-    "data.val_sequences": NAMES,
-    "data.test_sequences": NAMES,
+    "data.train_sequences": SEQUENCES,
+    "data.val_sequences": SEQUENCES,
+    "data.test_sequences": SEQUENCES,
     "data.render_pass": choice("cleanpass", "finalpass"),
     "data.letters": NAMES,
     "data.val_scenes": either(POSITIVE, NAMES),

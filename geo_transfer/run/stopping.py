@@ -41,13 +41,14 @@ class NotLearning:
     """The authors' "not learning" criterion (``utils.not_learning``, called by ``FMatrixRegressor.train_model``).
 
     Attributes:
-        metric: the logged validation metric it reads (theirs: the val RE1, i.e. Sampson, distance).
+        metric: the logged validation metric it reads (theirs: the val RE1, ``val/re1``: ≈ (x2ᵀ F x1)² / 2 pooled
+            over the points of a batch, :class:`geo_transfer.metrics.RE1Pooled`; not the Sampson distance).
         at_share: checked once, at 0-based epoch ``int(num_epochs * at_share)`` (theirs: 2/5).
         window: the mean is ``sum(last window values) / window``, also when fewer values exist (as theirs: 100).
         threshold: the run is not learning when that mean is above this (theirs: 200).
     """
 
-    metric: str = "val/sampson"
+    metric: str = "val/re1"
     at_share: float = 0.4
     window: int = 100
     threshold: float = 200.0
@@ -135,8 +136,8 @@ class BudgetMonitor(L.Callback):
 
     monitor = "val/loss"
 
-    def __init__(self, rule: StoppingRule) -> None:
-        self.rule, self.state = rule, StoppingState()
+    def __init__(self, rule: StoppingRule, unit: str = "epochs") -> None:
+        self.rule, self.state, self.unit = rule, StoppingState(), unit  # unit: what the rule counts
 
     epochs_run = 0
 
@@ -150,7 +151,10 @@ class BudgetMonitor(L.Callback):
         if self.monitor not in logged:
             raise ConfigError(f"the stopping rule reads {self.monitor}, which this run does not log")
         name = self.rule.not_learning.metric if self.rule.not_learning else None
-        metric = float(logged[name]) if name and name in logged else None
+        if name and name not in logged:
+            raise ConfigError(f"the not-learning check reads {name}, which this run does not log (budget "
+                              f"not_learning.metric; an F run logs val/re1)")
+        metric = float(logged[name]) if name else None
         why = self.rule.update(self.state, float(logged[self.monitor]), metric,
                                None if self.rule.stops else trainer.current_epoch)
         stop = trainer.strategy.reduce_boolean_decision(why is not None, all=False)
@@ -166,7 +170,12 @@ class BudgetMonitor(L.Callback):
         self.state = StoppingState(**state_dict)
 
     def record(self) -> dict[str, Any]:
-        """``{"epochs_budget", "epochs_run", "stopping", "stopped_by", "not_learning"}`` for ``metrics.json``."""
-        return {"epochs_budget": self.rule.num_epochs, "epochs_run": self.epochs_run,
-                "stopping": "authors" if self.rule.stops else "observed", "stopped_by": self.state.stopped_by,
-                "not_learning": self.state.not_learning}
+        """``{"epochs_budget", "epochs_run", "budget_unit", "stopping", "stopped_by", "not_learning"}`` for
+        ``metrics.json``; on a step budget ``budget_unit`` is ``validations``: ``epochs_budget`` counts validation
+        rounds (:func:`geo_transfer.run.budget.step_rounds`) and ``validations_run`` those done."""
+        out = {"epochs_budget": self.rule.num_epochs, "epochs_run": self.epochs_run, "budget_unit": self.unit,
+               "stopping": "authors" if self.rule.stops else "observed", "stopped_by": self.state.stopped_by,
+               "not_learning": self.state.not_learning}
+        if self.unit == "validations":
+            out["validations_run"] = len(self.state.val_loss)
+        return out

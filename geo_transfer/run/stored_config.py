@@ -255,7 +255,7 @@ def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     trained = OmegaConf.create(load_checkpoint(cfg.ckpt_path)[CONFIG_KEY])
     out = model_config(trained, cfg.copy(), "evaluate")
     keys = [o.lstrip("+").split("=")[0] for o in overrides]
-    _check_model_overrides(cfg, out, keys)
+    check_model_overrides(cfg, out, keys, "evaluate")
     with open_dict(out):
         if "protocol" not in keys and "protocol" in trained:
             # the checkpoint's protocol decides how it is tested (test.passes), unless the command line says
@@ -275,17 +275,26 @@ def evaluation_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     return out
 
 
-def _check_model_overrides(cfg: DictConfig, out: DictConfig, keys: list[str]) -> None:
-    """Refuse a command-line override of a key that :func:`evaluation_config` takes from the checkpoint, where
-    the checkpoint's value differs (an equal value, e.g. ``task=fmatrix`` for an F checkpoint, is harmless)."""
-    taken = FROM_STORED["evaluate"]
+def check_model_overrides(cfg: DictConfig, out: DictConfig, keys: list[str], use: str) -> None:
+    """Refuse a command-line override of a key that :func:`model_config` takes from a stored config for ``use``
+    (:data:`FROM_STORED`, less :data:`KEEP_FROM_RUN`), where the stored value differs (an equal value, e.g.
+    ``task=fmatrix`` for an F checkpoint, is harmless): the checkpoint's value would silently win.
+
+    Args:
+        cfg: the config as the command line composed it; out: the same after :func:`model_config`.
+        keys: the keys the command line sets (``backbone``, ``task.head.hidden``).
+        use: ``evaluate`` (``ckpt_path``) or ``init`` (``init_ckpt``).
+    """
+    taken, kept = FROM_STORED[use], KEEP_FROM_RUN[use]
+    under = lambda key, roots: any(key == k or key.startswith(f"{k}.") for k in roots)  # noqa: E731
     for key in keys:
-        if key.startswith("~") or not any(key == k or key.startswith(f"{k}.") for k in taken):
+        if key.startswith("~") or not under(key, taken) or under(key, kept):
             continue
         # a group choice (``backbone=tiny_vit``, ``task=fmatrix``) is compared by the name it selects
         path = f"{key}.name" if OmegaConf.is_dict(OmegaConf.select(cfg, key)) else key
         given, stored = OmegaConf.select(cfg, path, default=None), OmegaConf.select(out, path, default=None)
         if given != stored:
-            raise ConfigError(
-                f"{path}={given} cannot apply: evaluating ckpt_path={cfg.ckpt_path} rebuilds the trained model, "
-                f"whose {path} is {stored} ({', '.join(taken)} come from the checkpoint); drop {key}")
+            what = (f"evaluating ckpt_path={cfg.ckpt_path} rebuilds the trained model" if use == "evaluate" else
+                    f"init_ckpt={cfg.init_ckpt} starts from the source run's network")
+            raise ConfigError(f"{path}={given} cannot apply: {what}, whose {path} is {stored} ({', '.join(taken)} "
+                              f"come from the checkpoint); drop {key}")

@@ -119,7 +119,8 @@ def split_completed(
                 dirs.append(Path(str(job.hydra.sweep.dir)) / str(job.hydra.sweep.subdir))
             if dirs[0] != dirs[1]:
                 return list(range(len(job_overrides))), {}
-            if not job.get("force") and completed_record(dirs[0]) is not None:
+            record = None if job.get("force") else completed_record(dirs[0])
+            if record is not None and record.config is not None:  # one without: the job says why it cannot run
                 completed[i] = dirs[0]
             else:
                 pending.append(i)

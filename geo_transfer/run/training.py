@@ -27,18 +27,25 @@ from omegaconf import DictConfig, OmegaConf
 
 from geo_transfer.baselines import baseline_names, score_baselines
 from geo_transfer.data.commands.check import check_run_data
-from geo_transfer.errors import ConfigError
+from geo_transfer.errors import ConfigError, DataError
 from geo_transfer.models.backbones import weights_record
 from geo_transfer.models.lora import is_adapter_parameter, load_plain_state, merge_lora
 from geo_transfer.models.module import GeoTransferModule
 from geo_transfer.run import budget, resume, sweeps
-from geo_transfer.run.checkpoints import AtomicCheckpointIO, RestoreCheckpointPaths
+from geo_transfer.run.checkpoints import AtomicCheckpointIO, FinalCheckpoint, RestoreCheckpointPaths
 from geo_transfer.run.finite import StopOnNonFinite
 from geo_transfer.run.lock import RunLock, is_global_zero
 from geo_transfer.run.maps_cache import cache_maps
 from geo_transfer.run.preemption import RunInterrupted, StopOnSignal, cluster_plugins
 from geo_transfer.run.prepare import prepare_config
-from geo_transfer.run.record import FAILED_FILE, METRICS_FILE, FailureRecord, RunRecord
+from geo_transfer.run.record import (
+    FAILED_FILE,
+    METRICS_FILE,
+    FailureRecord,
+    RunRecord,
+    UnwrittenRecordError,
+    refuse_training_run_dir,
+)
 from geo_transfer.run.stored_config import CONFIG_KEY, ConfigInCheckpoint, load_checkpoint, model_config
 from geo_transfer.run.tensorboard import ValPanels
 
@@ -189,20 +196,23 @@ def _train_locked(cfg: DictConfig, out: Path, ckpt_dir: Path, stop: StopOnSignal
 
 
 def _record_failure(out: Path, cfg: DictConfig, e: BaseException) -> None:
-    """Write ``failed.json`` (rank 0; nothing when the directory cannot be written)."""
+    """Write ``failed.json`` (rank 0; nothing when the directory cannot be written), with the test result of a run
+    whose ``metrics.json`` could not be written (:class:`~geo_transfer.run.record.UnwrittenRecordError`)."""
     if not is_global_zero():
         return
     try:
         FailureRecord(exception=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(), overrides=_overrides(),
-                      config=OmegaConf.to_container(cfg, resolve=False)).write(out)
-    except OSError as err:
+                      config=OmegaConf.to_container(cfg, resolve=False),
+                      result=e.result if isinstance(e, UnwrittenRecordError) else None).write(out)
+    except (OSError, DataError) as err:  # DataError: a full disk
         log.warning("cannot write %s: %s", out / FAILED_FILE, err)
 
 
 def run_guards() -> list[L.Callback]:
-    """The callbacks every training run carries besides its config's: stop on a non-finite value, and resume the
-    best-checkpoint bookkeeping of a run directory that was moved or copied."""
-    return [StopOnNonFinite(), RestoreCheckpointPaths()]
+    """The callbacks every training run carries besides its config's: stop on a non-finite value, resume the
+    best-checkpoint bookkeeping of a run directory that was moved or copied, and save ``last.ckpt`` of the weights
+    at the end of training (after the non-finite check of the end)."""
+    return [StopOnNonFinite(), RestoreCheckpointPaths(), FinalCheckpoint()]
 
 
 def _train(cfg: DictConfig, out: Path, resume_from: Path | None = None, requested: dict | None = None,
@@ -339,6 +349,7 @@ def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, A
     """Evaluate a checkpoint (``ckpt_path``) or a baseline (``baseline=...``) and write ``metrics.json``."""
     overrides = _overrides() if overrides is None else overrides
     out = Path(cfg.paths.output_dir)
+    refuse_training_run_dir(out)
     with RunLock(out), StopOnSignal(out):
         return _evaluate(cfg, overrides, out)
 

@@ -7,7 +7,9 @@ setups (7 sizes x 3 splits) over one val and one test set. Every setup's tree is
 (:func:`geo_transfer.data.commands.check.check_run_data`), then the setups are run one after another, largest training
 set first, each matching its missing pairs and decoding its images on all the CPUs of the job
 (``data.correspondences.threads``); nested subsets and the shared val and test pairs are then read from the cache.
-A job of the grid started afterwards computes nothing: its log says ``matched 0 pairs (computed 0)``.
+A job of the grid started afterwards computes nothing: its log says ``matched 0 pairs (computed 0)``. Jobs with
+``model.cache_maps=true`` also find their fixed backbone's maps stored (:func:`prepare_maps`; their log says
+``read train+val+test``).
 
 Runs that share a cache but start before it is complete wait for the process that builds a group rather than
 matching it too (:class:`geo_transfer.data.pairs.build_lock.BuildLock`).
@@ -68,13 +70,44 @@ def _size(cfg: DictConfig) -> float:
 
 
 def cache_files(cache_dirs: Sequence[Path]) -> dict[Path, int]:
-    """``{file: bytes}`` of the caches (``.npy`` image arrays, ``correspondences/*.npz``) under ``cache_dirs``."""
+    """``{file: bytes}`` of the caches (``.npy`` image arrays, ``correspondences/*.npz``, ``maps/*.npy``) under
+    ``cache_dirs``."""
     out = {}
     for d in cache_dirs:
-        for pattern in ("*.npy", "correspondences/*.npz"):
+        for pattern in ("*.npy", "correspondences/*.npz", "maps/*.npy"):
             for p in d.glob(pattern):
                 out[p] = p.stat().st_size
     return out
+
+
+def prepare_maps(jobs: Sequence[tuple[str, DictConfig]], dm) -> Counter:
+    """Compute (or find) the stored maps of the ``model.cache_maps`` jobs of one data setup ``dm`` (set up), once
+    per distinct backbone (:func:`geo_transfer.run.maps_cache.stored_maps`); ``maps_computed``, ``maps_loaded``
+    count the stages. A job that ``model.cache_maps`` would refuse is named and left to fail when it runs."""
+    import lightning as L
+
+    from geo_transfer.run.maps_cache import cache_problems, stored_maps
+    from geo_transfer.run.training import build_module
+
+    counts: Counter = Counter()
+    backbones: dict[str, str] = {}
+    for name, cfg in jobs:
+        if not cfg.model.get("cache_maps"):
+            continue
+        spec = json.dumps([OmegaConf.to_container(cfg.backbone, resolve=True), cfg.get("finetune"), cfg.seed,
+                           OmegaConf.select(cfg, "model.maps_dtype")], sort_keys=True, default=str)
+        if spec in backbones:  # a seed matters only to a randomly initialized backbone; one build each is cheap
+            continue
+        backbones[spec] = name
+        L.seed_everything(cfg.seed, verbose=False)
+        model = build_module(cfg)
+        problems = cache_problems(cfg, model, dm)
+        if problems:
+            print(f"  {name}: model.cache_maps would refuse it ({problems[0]}); no maps stored", flush=True)
+            continue
+        _, done = stored_maps(cfg, model, dm)
+        counts.update(maps_computed=len(done["computed"]), maps_loaded=len(done["read"]))
+    return counts
 
 
 def prepare(overrides: Sequence[str], workers: int | None = None) -> dict[str, int]:
@@ -118,14 +151,18 @@ def prepare(overrides: Sequence[str], workers: int | None = None) -> dict[str, i
         print(f"[{k}/{len(modules)}] {what} ({len(names)} jobs, e.g. {names[0]})", flush=True)
         dm.setup("fit")
         totals.update(getattr(dm, "cache_stats", {}))
+        totals.update(prepare_maps([(n, dict(jobs)[n]) for n in names], dm))
     after = cache_files(cache_dirs)
     size = sum(after.values())
     new = sum(b for p, b in after.items() if before.get(p) != b)
     kinds = {"correspondences": [b for p, b in after.items() if p.suffix == ".npz"],
-             "images": [b for p, b in after.items() if p.suffix == ".npy"]}
+             "images": [b for p, b in after.items() if p.suffix == ".npy" and p.parent.name != "maps"],
+             "maps": [b for p, b in after.items() if p.parent.name == "maps"]}
     print(f"prepared {len(jobs)} jobs ({len(modules)} setups) in {time.time() - t0:.0f} s: matched "
           f"{totals['pairs_computed']} pairs and decoded {totals['images_decoded']} images; "
-          f"{totals['pairs_loaded']} pairs and {totals['images_loaded']} images were ready")
+          f"{totals['pairs_loaded']} pairs and {totals['images_loaded']} images were ready"
+          + (f"; the fixed backbone's maps of {totals['maps_computed']} stages computed, "
+             f"{totals['maps_loaded']} ready" if totals["maps_computed"] or totals["maps_loaded"] else ""))
     print(f"caches in {', '.join(map(str, cache_dirs))}: " + ", ".join(
         f"{kind} {human_bytes(sum(b))} ({len(b)} files)" for kind, b in kinds.items())
         + f"; {human_bytes(size)} on disk, {human_bytes(new)} written now")

@@ -21,14 +21,18 @@ that many equal contiguous chunks, as the paper does, so neighbouring near-ident
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from geo_transfer.data.kitti.kitti_io import read_kitti_calib, read_kitti_poses, read_kitti_times
+from geo_transfer.data.kitti.kitti_io import (
+    read_kitti_calib,
+    read_kitti_poses,
+    read_kitti_times,
+    sequence_name,
+)
 from geo_transfer.data.pairs.fmatrix_pairs import FundamentalDataModule
 from geo_transfer.data.pairs.view_pairs import ViewPair, sequential_frame_pairs
 from geo_transfer.errors import ConfigError, DataError, DataNotFoundError
@@ -43,6 +47,7 @@ from geo_transfer.geometry.camera import (
 #: times.txt): what ``python -m geo_transfer.run.sweeps plan`` sizes a ``data.ratio`` job by without reading the data.
 SEQUENCE_FRAMES = {"00": 4541, "01": 1101, "02": 4661, "03": 801, "04": 271, "05": 2761, "06": 1101, "07": 1101,
                    "08": 4071, "09": 1591, "10": 1201}
+
 
 LAYOUT = (
     "<root>/sequences/NN/{image_0,image_1}/NNNNNN.png, <root>/sequences/NN/calib.txt (and times.txt), "
@@ -86,21 +91,13 @@ class KittiDataModule(FundamentalDataModule):
         super().__init__(min_baseline=min_baseline, **kwargs)
         self.root = root
         self.sequences = {
-            "train": [self._sequence_name(s) for s in train_sequences],
-            "val": [self._sequence_name(s) for s in val_sequences],
-            "test": [self._sequence_name(s) for s in test_sequences],
+            "train": [sequence_name(s) for s in train_sequences],
+            "val": [sequence_name(s) for s in val_sequences],
+            "test": [sequence_name(s) for s in test_sequences],
         }
         if frame_range is not None and (len(frame_range) != 2 or not 0 <= frame_range[0] < frame_range[1]):
             raise ConfigError(f"data.frame_range={list(frame_range)}: expected [start, stop) with 0 <= start < stop")
         self.frame_range = None if frame_range is None else (int(frame_range[0]), int(frame_range[1]))
-
-    @staticmethod
-    def _sequence_name(seq) -> str:
-        # YAML reads an unquoted 00 as the integer 0; KITTI names are always two digits.
-        name = f"{seq:02d}" if isinstance(seq, int) else str(seq)
-        if not re.fullmatch(r"\d{2}", name):
-            raise ConfigError(f"KITTI sequence {seq!r}: expected a two-digit name such as '00'")
-        return name
 
     def _root(self) -> Path:
         root = Path(self.root).expanduser()

@@ -6,12 +6,13 @@ what was expected, so a truncated download or a file of another KITTI benchmark 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 
 from geo_transfer.data.pairs.text_io import parse_floats
-from geo_transfer.errors import DataError, DataNotFoundError
+from geo_transfer.errors import ConfigError, DataError, DataNotFoundError
 
 
 def _numbered_lines(path: str | Path, what: str) -> list[tuple[int, str]]:
@@ -92,3 +93,22 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
 def read_kitti_times(path: str | Path) -> np.ndarray:
     """Read a KITTI Odometry ``sequences/NN/times.txt``: ``(N,)`` float64 timestamps in seconds, one per frame."""
     return _per_frame_rows(path, 1, "KITTI times file", "1 number (a timestamp in seconds)")[:, 0]
+
+
+def is_sequence(seq) -> bool:
+    """Whether ``seq`` names a KITTI sequence: a number in 0..99 or a two-digit string (``6`` and ``"06"`` alike)."""
+    if isinstance(seq, bool):
+        return False
+    return 0 <= seq <= 99 if isinstance(seq, int) else isinstance(seq, str) and re.fullmatch(r"\d{2}", seq) is not None
+
+
+def sequence_name(seq) -> str:
+    """The two-digit name of a KITTI sequence given as a number or a string (YAML and Hydra read an unquoted ``06``
+    as the number 6; KITTI names are always two digits).
+
+    Raises:
+        ConfigError: not a sequence (:func:`is_sequence`).
+    """
+    if not is_sequence(seq):
+        raise ConfigError(f"KITTI sequence {seq!r}: expected a number in 0..99 or a two-digit name such as '00'")
+    return f"{seq:02d}" if isinstance(seq, int) else seq

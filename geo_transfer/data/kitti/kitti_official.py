@@ -40,7 +40,12 @@ from geo_transfer.data.commands.check import (
     text_row,
 )
 from geo_transfer.data.commands.release import Archive, Release
-from geo_transfer.data.kitti.kitti_io import read_kitti_calib, read_kitti_poses, read_kitti_times
+from geo_transfer.data.kitti.kitti_io import (
+    read_kitti_calib,
+    read_kitti_poses,
+    read_kitti_times,
+    sequence_name,
+)
 from geo_transfer.errors import ConfigError, DataError
 
 #: Frames of each sequence with ground-truth poses (see module docstring).
@@ -71,7 +76,7 @@ def grid_sequences() -> list[str]:
     """The sequences the grids read (train, val and test sequences of ``conf/data/kitti.yaml``), sorted."""
     cfg = OmegaConf.load(_CONF)
     seqs = [*cfg.train_sequences, *cfg.val_sequences, *cfg.test_sequences]
-    return sorted({f"{s:02d}" if isinstance(s, int) else str(s) for s in seqs})
+    return sorted({sequence_name(s) for s in seqs})
 
 
 def parse_sequences(text: str | Sequence[str] | None) -> list[str] | None:

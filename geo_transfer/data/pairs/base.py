@@ -25,6 +25,11 @@ from geo_transfer.errors import ConfigError
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 EVAL_CROPS = ("center", "random")
+#: ``data.jitter_views``: the two views of a rigid pair jittered with a draw each, or with one (the authors').
+JITTER_VIEWS = ("independent", "shared")
+#: ``data.eval_redraw``: what a new evaluation crop seed (a new test pass) draws again: the crop alone (ours), or
+#: the crop, the jitter and the rigid transform (the authors': every pass re-runs the random transform).
+EVAL_REDRAWS = ("crop", "all")
 #: Seed offset of the fixed random crops of evaluation items (``data.eval_crop=random``).
 EVAL_CROP_SEED = 500
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -52,11 +57,12 @@ def eval_crop_rng(crop_seed: int | None, index: int) -> np.random.Generator | No
 _TRAIN_EPOCH: ContextVar[tuple[int, int] | None] = ContextVar("geo_transfer_train_epoch", default=None)
 
 
-def item_rng(train: bool, eval_seed: int, index: int) -> np.random.Generator:
+def item_rng(train: bool, eval_seed: int, index: int, pass_seed: int | None = None) -> np.random.Generator:
     """Random generator of one item.
 
     Evaluation items are seeded by ``(eval_seed, index)``, so every run of a grid sees the same
-    val/test pairs. Training items loaded through :meth:`PairDataModule.train_dataloader` are seeded
+    val/test pairs; with a ``pass_seed`` (the evaluation set's crop seed under ``data.eval_redraw=all``) by
+    ``(eval_seed, pass_seed, index)``, so each test pass draws the item's jitter and transform again. Training items loaded through :meth:`PairDataModule.train_dataloader` are seeded
     by ``(seed, epoch, index)``: the same crop, transform and jitter whatever the worker, and again
     the same after a run resumes from a checkpoint. A training item read directly (``ds[i]``, outside
     that loader) draws its seed from torch's generator instead.
@@ -66,7 +72,18 @@ def item_rng(train: bool, eval_seed: int, index: int) -> np.random.Generator:
         if key is None:
             return np.random.default_rng(int(torch.randint(0, 2**62, (1,)).item()))
         return np.random.default_rng([key[0], key[1], index])
-    return np.random.default_rng([eval_seed, index])
+    return np.random.default_rng([eval_seed, index] if pass_seed is None else [eval_seed, pass_seed, index])
+
+
+def pass_seed(eval_redraw: str, crop_seed: int | None) -> int | None:
+    """The ``pass_seed`` of :func:`item_rng` for an evaluation set: its crop seed under ``data.eval_redraw=all``."""
+    return crop_seed if eval_redraw == "all" else None
+
+
+def check_choice(key: str, value: str, choices: Sequence[str]) -> str:
+    if value not in choices:
+        raise ConfigError(f"data.{key}={value!r}: expected one of {tuple(choices)}")
+    return value
 
 
 def training_seed() -> int:
@@ -241,6 +258,11 @@ class PairDataModule(L.LightningDataModule):
             one transform for every stage); modules without a jitter ignore it.
         val_window: validate on the windows of the training ratio (the authors'; F modules with ``ratio``,
             :class:`~geo_transfer.data.pairs.fmatrix_pairs.FundamentalDataModule`); the others ignore it.
+        jitter_views: ``independent`` (a jitter draw per view) or ``shared`` (one draw for both views, the
+            authors' rigid pairs: they jitter the crop, then warp it); rigid modules only, the others ignore it
+            (the two views of an F pair are two frames, jittered independently by the authors too).
+        eval_redraw: ``crop`` or ``all``: see :data:`EVAL_REDRAWS` (modules without jitter or transform redraw
+            the crop alone either way).
     """
 
     name = "pairs"
@@ -268,12 +290,15 @@ class PairDataModule(L.LightningDataModule):
         eval_crop: str = "center",
         eval_jitter: bool = False,
         val_window: bool = False,
+        jitter_views: str = "independent",
+        eval_redraw: str = "crop",
     ) -> None:
         super().__init__()
         self.val_window = bool(val_window)
-        if eval_crop not in EVAL_CROPS:
-            raise ConfigError(f"data.eval_crop={eval_crop!r}: expected one of {EVAL_CROPS}")
-        self.grayscale, self.eval_crop, self.eval_jitter = bool(grayscale), eval_crop, bool(eval_jitter)
+        self.jitter_views = check_choice("jitter_views", jitter_views, JITTER_VIEWS)
+        self.eval_redraw = check_choice("eval_redraw", eval_redraw, EVAL_REDRAWS)
+        self.grayscale, self.eval_jitter = bool(grayscale), bool(eval_jitter)
+        self.eval_crop = check_choice("eval_crop", eval_crop, EVAL_CROPS)
         self.n, self.split, self.n_splits, self.subset_seed = n, split, n_splits, subset_seed
         self.eval_seed = eval_seed
         self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory

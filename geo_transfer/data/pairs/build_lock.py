@@ -15,9 +15,13 @@ import socket
 import time
 from pathlib import Path
 
-from geo_transfer.errors import DataError
+from geo_transfer.errors import DataError, is_no_space, no_space_error
 
 log = logging.getLogger(__name__)
+
+#: What to do about a cache directory on a full disk (the end of its :func:`~geo_transfer.errors.no_space_error`).
+FULL_CACHE_FIX = ("free some space there, or give the cache a directory on a larger disk (paths.cache_dir, "
+                  "GEO_TRANSFER_CACHE)")
 
 #: How long a waiter waits without a sign of life from the builder, unless the caller says otherwise.
 DEFAULT_TIMEOUT_S = 600.0
@@ -71,9 +75,27 @@ class BuildLock:
             return "another process"
         return f"pid {holder.get('pid')} on {holder.get('host')} (since {holder.get('started')})"
 
+    def _open(self) -> bool:
+        """Open the lock file, creating it if missing; whether this process created it. A full disk is one
+        :class:`~geo_transfer.errors.DataError` naming the directory."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+                return True
+            except FileExistsError:
+                self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+                return False
+        except OSError as e:
+            if is_no_space(e):
+                raise self._no_space() from None
+            raise
+
+    def _no_space(self) -> DataError:
+        return no_space_error(self.path, "the lock file", None, f"it is needed to build {self.what}; {FULL_CACHE_FIX}")
+
     def __enter__(self) -> BuildLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        created = self._open()
         start = time.monotonic()
         seen_mtime, seen_at, announced = None, start, False
         while True:
@@ -109,8 +131,18 @@ class BuildLock:
                         self.what, self._describe(previous))
         record = {"pid": os.getpid(), "host": socket.gethostname(),
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        os.ftruncate(self.fd, 0)
-        os.pwrite(self.fd, json.dumps(record).encode(), 0)
+        try:
+            os.ftruncate(self.fd, 0)
+            os.pwrite(self.fd, json.dumps(record).encode(), 0)
+        except OSError as e:  # a full disk: the lock file this process created is removed, not left empty
+            if created:
+                self.path.unlink(missing_ok=True)
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None
+            if is_no_space(e):
+                raise self._no_space() from None
+            raise
         self._last_beat = time.monotonic()
         return self
 

@@ -26,11 +26,11 @@ import json
 import logging
 import os
 import re
+import threading
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, fields
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +38,7 @@ import torch
 from tqdm import tqdm
 
 from geo_transfer.data.pairs.build_lock import BuildLock
-from geo_transfer.data.pairs.images import read_gray
+from geo_transfer.data.pairs.images import CACHE_DIGEST, read_gray
 from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.image_transforms import resize_matrix
 from geo_transfer.matching.features import Points, match_features, sift_features
@@ -219,6 +219,16 @@ def _safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "group"
 
 
+def _digest(*arrays: np.ndarray) -> str:
+    """The content digest a correspondence cache file holds beside its arrays (``digest``), checked on reading:
+    the arrays' dtypes, shapes and bytes, in order."""
+    h = hashlib.new(CACHE_DIGEST)
+    for a in arrays:
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
 class CorrespondenceCache:
     """Filtered SIFT matches of many pairs, one ``.npz`` per group (sequence) in ``cache_dir``.
 
@@ -227,7 +237,8 @@ class CorrespondenceCache:
     keyed by :meth:`PointRequest.entry_key` (its two files with size and mtime, and its GT F), so a changed image
     or pose re-matches only the pairs it touches. Entries are added as new pairs are requested, so a file holds
     the pairs that any run has needed so far. Files are written through a temporary file and a rename, so an
-    interrupted build never leaves a half-written cache. With ``cache_dir=None`` the matches live in memory only.
+    interrupted build never leaves a half-written cache, and hold the digest of their arrays (:func:`_digest`):
+    a file whose points changed since (or without a digest) is matched again, with a warning. With ``cache_dir=None`` the matches live in memory only.
 
     Attributes:
         computed: pairs matched by this object so far (0 when everything came from the cache).
@@ -267,8 +278,16 @@ class CorrespondenceCache:
         try:
             with np.load(path) as z:
                 keys, offsets, pts1, pts2 = z["keys"], z["offsets"], z["pts1"], z["pts2"]
+                recorded = str(z["digest"]) if "digest" in z else None
         except Exception as e:  # a damaged cache is rebuilt, never trusted
             log.warning("ignoring unreadable correspondence cache %s (%s); it will be rebuilt", path, e)
+            return {}
+        actual = _digest(keys, offsets, pts1, pts2)
+        if recorded != actual:  # points changed since they were matched and stored: matched again
+            log.warning("ignoring correspondence cache %s: %s; it will be rebuilt", path,
+                        "no content digest in it" if recorded is None else
+                        f"its content is not the one written with it ({CACHE_DIGEST} {actual[:12]}..., "
+                        f"recorded {recorded[:12]}...)")
             return {}
         return {str(k): (pts1[a:b], pts2[a:b]) for k, a, b in zip(keys, offsets[:-1], offsets[1:], strict=True)}
 
@@ -299,22 +318,25 @@ class CorrespondenceCache:
         lengths = [len(entries[k][0]) for k in keys]
         offsets = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int64)
         cat = lambda j: np.concatenate([entries[k][j] for k in keys]) if keys else np.zeros((0, 2), np.float32)  # noqa: E731
+        arrays = {"keys": np.array(keys, dtype="U20"), "offsets": offsets, "pts1": cat(0).astype(np.float32),
+                  "pts2": cat(1).astype(np.float32)}
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         with open(tmp, "wb") as f:
-            np.savez(f, keys=np.array(keys, dtype="U20"), offsets=offsets, pts1=cat(0).astype(np.float32),
-                     pts2=cat(1).astype(np.float32))
+            np.savez(f, **arrays, digest=np.array(_digest(*arrays.values())))
         os.replace(tmp, path)
 
-    def _match_chunk(self, chunk: list[PointRequest], bar: tqdm, lock: BuildLock | None = None) -> list[Points]:
+    def _match_chunk(self, chunk: list[tuple[str, PointRequest]], done: dict[str, Points], stop: threading.Event,
+                     bar: tqdm, lock: BuildLock | None = None) -> None:
+        """Match ``(key, request)`` pairs into ``done`` one by one, until ``stop`` is set."""
         # one feature memo per contiguous chunk: neighbouring pairs share images
         features = _FeatureMemo(self.cfg.n_features)
-        out = []
-        for request in chunk:
-            out.append(match_pair(request, self.cfg, self.image_size, features))
+        for key, request in chunk:
+            if stop.is_set():
+                return
+            done[key] = match_pair(request, self.cfg, self.image_size, features)
             bar.update()
             if lock is not None:
                 lock.beat()
-        return out
 
     def _missing(self, group: str, idx: list[int], keys: list[str]) -> list[int]:
         """The indices of ``idx`` whose entry ``group`` lacks, one per distinct entry."""
@@ -331,7 +353,9 @@ class CorrespondenceCache:
         Missing pairs are matched with a progress bar, group by group. With a cache folder, each group is built
         under its :class:`BuildLock`: a run that needs a group another process is building waits for it and then
         matches only what is still missing, so concurrent runs never match the same pair twice. Each group's file
-        is rewritten as soon as its pairs are done, so an interrupted build keeps what was finished.
+        is rewritten as soon as its pairs are done, and when the build stops early (a stop signal, whose handler
+        raises in this thread while it waits, or a pair that fails), the threads stop after the pair each is on and the
+        pairs finished so far are written: a re-run matches only the rest.
         """
         keys = [r.entry_key() for r in requests]
         missing: dict[str, list[int]] = {}
@@ -359,13 +383,22 @@ class CorrespondenceCache:
                             continue
                         # OpenCV releases the GIL, so threads match contiguous chunks of pairs in parallel
                         chunks = [c.tolist() for c in np.array_split(np.array(idx), n_threads) if len(c)]
-                        results = pool.map(partial(self._match_chunk, bar=bar, lock=lock),
-                                           [[requests[i] for i in c] for c in chunks])
-                        entries = self._entries(group)
-                        for chunk, points in zip(chunks, results, strict=True):
-                            entries.update(zip([keys[i] for i in chunk], points, strict=True))
-                        self._write(group)
-                        computed += len(idx)
+                        done: dict[str, Points] = {}
+                        stop = threading.Event()
+                        futures = [pool.submit(self._match_chunk, [(keys[i], requests[i]) for i in c], done, stop,
+                                               bar, lock) for c in chunks]
+                        try:
+                            for future in futures:
+                                future.result()
+                        finally:
+                            # A signal (the run's stop handler raises here), or a failed pair: the threads stop after
+                            # the pair under way, and what was finished is written, so a re-run matches the rest only.
+                            stop.set()
+                            wait(futures)
+                            self._entries(group).update(done)
+                            if done:
+                                self._write(group)
+                            computed += len(done)
         self.computed += computed
         self.loaded += len(requests) - computed
         return [self._entries(r.group)[k] for r, k in zip(requests, keys, strict=True)]

@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from geo_transfer.data.pairs.base import crop_origin, eval_crop_rng, item_rng
+from geo_transfer.data.pairs.base import crop_origin, eval_crop_rng, item_rng, pass_seed
 from geo_transfer.data.pairs.correspondences import Points
 from geo_transfer.data.pairs.device_augment import (
     BATCH_KEY,
@@ -124,6 +124,8 @@ class FundamentalPairDataset(Dataset):
             the points are those of the crop.
         eval_jitter: jitter evaluation items as training ones (the authors'; ``data.eval_jitter``).
         crop_seed: evaluation crops: ``None`` centred, a seed for seeded random crops (``data.eval_crop=random``).
+        eval_redraw: ``all``: an evaluation item's jitter is drawn again for each crop seed (each test pass), as
+            its crop is (the authors'); ``crop``: it stays the item's own (``data.eval_redraw``).
         augment_on: ``worker`` crops and jitters each training item here; ``device`` returns instead of
             ``img1``/``img2`` the crop windows of the two uint8 views ``src1``, ``src2`` ``(crop, crop, 3)``,
             ``crop_xy`` ``(2,)`` (zero: the origin of the crop in those windows; ``meta`` has the crop's) and the
@@ -148,6 +150,7 @@ class FundamentalPairDataset(Dataset):
         augment_on: str = "worker",
         eval_jitter: bool = False,
         crop_seed: int | None = None,
+        eval_redraw: str = "crop",
     ) -> None:
         self.augment_on = check_augment_on(augment_on)
         if len(records) != len(points):
@@ -163,6 +166,7 @@ class FundamentalPairDataset(Dataset):
                                                        jitter.blur_kernel if jitter else None, jitter is not None)
         crop_origin(self.size, crop_size, None)  # rejects crop_size > image_size now rather than in a worker
         self.crop_seed = crop_seed  # evaluation: None = centre crops; a seed = seeded random crops
+        self.eval_redraw = eval_redraw  # all: an evaluation item's jitter drawn again for each crop seed (test pass)
 
     def __len__(self) -> int:
         return len(self.records)
@@ -176,19 +180,26 @@ class FundamentalPairDataset(Dataset):
         return crop_origin(self.size, self.crop_size, eval_crop_rng(self.crop_seed, i))
 
     def __getitem__(self, i: int) -> dict[str, Any]:
+        return self.item(i)
+
+    def item(self, i: int, images: bool = True) -> dict[str, Any]:
+        """Item ``i``; without its images (``images=False``: no image read) for a run on stored maps."""
         rec = self.records[i]
         jittered = self.jitter is not None and (self.train or self.eval_jitter)
-        rng = item_rng(True, self.eval_seed, i) if self.train else item_rng(False, self.eval_seed, i) if jittered else None
+        rng = item_rng(True, self.eval_seed, i) if self.train else (
+            item_rng(False, self.eval_seed, i, pass_seed(self.eval_redraw, self.crop_seed)) if jittered else None)
         x0, y0 = self.crop_xy(i, rng)
         A1, A2 = pair_maps(rec, self.size, x0, y0)
         F = crop_fundamental(rec, A1, A2)
         c = self.crop_size
         window = (slice(y0, y0 + c), slice(x0, x0 + c))
-        if self.train and self.augment_on == "device":
+        if not images:
+            pixels = {}
+        elif self.train and self.augment_on == "device":
             # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
             # Only the crop windows travel to the main process (a loader worker's rate is bound by the bytes it
             # sends): the renderer crops them at (0, 0), which is the identity.
-            images = {"src1": source_tensor(self.images[rec.index1][window]),
+            pixels = {"src1": source_tensor(self.images[rec.index1][window]),
                       "src2": source_tensor(self.images[rec.index2][window]),
                       "crop_xy": torch.zeros(2, dtype=torch.int64), "jitter": jitter_params(self.jitter, rng),
                       BATCH_KEY: self.device_augment}
@@ -196,12 +207,12 @@ class FundamentalPairDataset(Dataset):
             img1, img2 = np.asarray(self.images[rec.index1][window]), np.asarray(self.images[rec.index2][window])
             if jittered:
                 img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
-            images = {"img1": to_tensor(img1, self.mean, self.std), "img2": to_tensor(img2, self.mean, self.std)}
+            pixels = {"img1": to_tensor(img1, self.mean, self.std), "img2": to_tensor(img2, self.mean, self.std)}
         src1, src2 = self.points[i]
         pts1, pts2 = map_points(A1, src1), map_points(A2, src2)
         keep = points_in_crop(pts1, pts2, c)
         item = {
-            **images,
+            **pixels,
             "F": F,
             "pts1": torch.from_numpy(pts1[keep].astype(np.float32)),
             "pts2": torch.from_numpy(pts2[keep].astype(np.float32)),

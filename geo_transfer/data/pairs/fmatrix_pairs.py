@@ -387,6 +387,7 @@ class FundamentalDataModule(PairDataModule):
             augment_on=self.augment_on,
             eval_jitter=self.eval_jitter,
             crop_seed=None if stage == "train" else self.eval_crop_seed(stage),
+            eval_redraw=self.eval_redraw,
         )
 
     def describe(self) -> dict[str, Any]:

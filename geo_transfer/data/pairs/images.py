@@ -23,15 +23,16 @@ import torch
 from PIL import Image
 from torch import Tensor
 
-from geo_transfer.data.pairs.build_lock import BuildLock
-from geo_transfer.errors import ConfigError, DataError, DataNotFoundError
+from geo_transfer.data.pairs.build_lock import FULL_CACHE_FIX, BuildLock
+from geo_transfer.errors import ConfigError, DataError, DataNotFoundError, is_no_space, no_space_error
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class Jitter:
-    """Photometric augmentation of a training image (the two images of a pair are jittered independently).
+    """Photometric augmentation of a training image (the two images of a pair are jittered independently, or,
+    for rigid pairs with ``data.jitter_views=shared``, with one draw).
 
     Attributes:
         brightness, contrast: maximal relative change (factor drawn in ``[1 - b, 1 + b]``).
@@ -80,7 +81,12 @@ class Jitter:
 
     def __call__(self, img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """``(H, W, 3)`` uint8 -> jittered ``(H, W, 3)`` uint8, drawn from ``rng``."""
-        c, b, sigma = self.draw(rng)
+        return self.apply(img, self.draw(rng))
+
+    def apply(self, img: np.ndarray, params: tuple[float, float, float]) -> np.ndarray:
+        """``(H, W, 3)`` uint8 -> ``(H, W, 3)`` uint8 jittered with the ``(contrast, brightness, blur sigma)`` of
+        :meth:`draw` (one draw applied to several images gives them the same jitter)."""
+        c, b, sigma = params
         x = img.astype(np.float32)
         if self.contrast > 0:
             x = (x - x.mean()) * c + x.mean()
@@ -190,13 +196,57 @@ def cache_key(items: Sequence[str], **params) -> str:
     return h.hexdigest()[:16]
 
 
+#: The content digest every ``.npy`` cache carries beside it (``<file>.sha256``): SHA-256, the fastest of hashlib's
+#: digests on CPUs with SHA extensions (about the speed of reading the file; benchmarks/cache_digest.py).
+CACHE_DIGEST = "sha256"
+#: ``{(path, size, mtime, ctime, inode): digest}`` of the cache files this process has checked or written: a file
+#: loaded again (train, then test) is hashed once; any write to it changes its ctime.
+_checked: dict[tuple, str] = {}
+
+
+def digest_path(path: Path) -> Path:
+    """The file beside a ``.npy`` cache that holds its content digest."""
+    return path.with_name(f"{path.name}.{CACHE_DIGEST}")
+
+
+def _stamp(path: Path) -> tuple:
+    st = path.stat()
+    return str(path), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino
+
+
+class _Hashing:
+    """A write-only file that hashes what passes through it (``np.save`` then writes the array in chunks)."""
+
+    def __init__(self, f, h) -> None:
+        self.f, self.h = f, h
+
+    def write(self, data) -> int:
+        self.h.update(data)
+        return self.f.write(data)
+
+
 def atomic_save_npy(path: Path, array: np.ndarray) -> None:
-    """Write ``array`` to ``path`` through a temporary file, so a crash never leaves a half-written cache."""
+    """Write ``array`` to ``path`` through a temporary file, so a crash never leaves a half-written cache, with its
+    content digest beside it (:func:`digest_path`, hashed while writing), which :func:`_load_cached` checks.
+
+    The digest is written first: a crash between the two leaves a digest that the old file fails, so it is
+    rebuilt, never trusted."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.save(f, array)
-    os.replace(tmp, path)
+    side = digest_path(path)
+    side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+    h = hashlib.new(CACHE_DIGEST)
+    try:
+        with open(tmp, "wb") as f:
+            np.save(_Hashing(f, h), array)
+        side_tmp.write_text(h.hexdigest() + "\n")
+        os.replace(side_tmp, side)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        side_tmp.unlink(missing_ok=True)
+        raise
+    _checked[_stamp(path)] = h.hexdigest()
 
 
 def gray3(img: np.ndarray) -> np.ndarray:
@@ -223,10 +273,35 @@ def _load_cached(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
     except (OSError, ValueError, EOFError) as e:  # e.g. a file cut short: rebuilt, never trusted
         log.warning("ignoring unreadable image cache %s (%s); it will be rebuilt", path, e)
         return None
-    if cached.shape == shape and cached.dtype == np.uint8:
-        return cached
-    log.warning("ignoring image cache %s of shape %s %s, expected %s uint8; it will be rebuilt",
-                path, cached.shape, cached.dtype, shape)
+    if cached.shape != shape or cached.dtype != np.uint8:
+        log.warning("ignoring image cache %s of shape %s %s, expected %s uint8; it will be rebuilt",
+                    path, cached.shape, cached.dtype, shape)
+        return None
+    problem = _content_problem(path)
+    if problem:
+        log.warning("ignoring image cache %s: %s; it will be rebuilt", path, problem)
+        return None
+    return cached
+
+
+def _content_problem(path: Path) -> str | None:
+    """Why the content of the cache file ``path`` is not the one written with it (its digest, see
+    :func:`atomic_save_npy`), or ``None`` when it is."""
+    stamp = _stamp(path)
+    if stamp in _checked:
+        return None
+    try:
+        recorded = digest_path(path).read_text().strip()
+    except OSError:
+        return f"no content digest beside it ({digest_path(path).name})"
+    h = hashlib.new(CACHE_DIGEST)
+    with open(path, "rb") as f:  # hashlib.file_digest is Python 3.11+
+        for chunk in iter(lambda: f.read(1 << 22), b""):
+            h.update(chunk)
+    actual = h.hexdigest()
+    if actual != recorded:
+        return f"its content is not the one written with it ({CACHE_DIGEST} {actual[:12]}..., recorded {recorded[:12]}...)"
+    _checked[stamp] = actual
     return None
 
 
@@ -284,7 +359,12 @@ def build_image_array(
         stats["images_decoded"] += len(loaders)
         if path is None:
             return out
-        atomic_save_npy(path, out)
+        try:
+            atomic_save_npy(path, out)
+        except OSError as e:
+            if not is_no_space(e):
+                raise
+            raise no_space_error(path, "the image cache", out.nbytes, FULL_CACHE_FIX) from None
     return np.load(path, mmap_mode="r")
 
 

@@ -15,7 +15,15 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from geo_transfer.data.pairs.base import PairDataModule, crop_origin, eval_crop_rng, item_rng
+from geo_transfer.data.pairs.base import (
+    JITTER_VIEWS,
+    PairDataModule,
+    check_choice,
+    crop_origin,
+    eval_crop_rng,
+    item_rng,
+    pass_seed,
+)
 from geo_transfer.data.pairs.device_augment import (
     BATCH_KEY,
     RigidDeviceAugment,
@@ -40,6 +48,9 @@ class RigidPairDataset(Dataset):
         images: ``(M, S, S, 3)`` uint8 source images (already resized to ``S``, e.g. 256).
         indices: which sources this dataset uses.
         train: random crop, fresh transform and jitter per access; else centre crop, seeded transform.
+        fixed: training items only: one seeded crop and transform per item (seeded by ``eval_seed`` and its
+            index, as an evaluation item), the same at every epoch: ``n`` training pairs, not ``n`` images with a
+            new transform each epoch (``data.fixed_train_pairs``).
         pairs_per_image: evaluation pairs made from each source (different seeded transforms).
         crop_size: network input side (224).
         max_angle_deg, max_shift_px: angle ~ U[-max, max] degrees, tx, ty ~ U[-max, max] pixels.
@@ -54,6 +65,12 @@ class RigidPairDataset(Dataset):
             the item's random parameters, rendered batched on the training device by
             :class:`geo_transfer.data.pairs.device_augment.RigidDeviceAugment` (evaluation items are always
             rendered here: they carry no jitter and are made once per pass).
+        jitter_views: ``independent``: each view jittered with its own draw, after the warp; ``shared`` (the
+            authors' ``CustomDataset``: one transform of the original, then ``TF.affine``): one draw jitters the
+            crop, which ``outside=black`` then warps; with ``outside=source`` the draw jitters the whole source
+            before the crop and the warp. Training items on ``augment_on=device`` need ``independent``.
+        eval_redraw: ``all``: an evaluation item's angle, shift and jitter are drawn again for each crop seed
+            (each test pass), as its crop is; ``crop``: they stay the item's own.
 
     Items: ``img1``, ``img2`` ``(3, crop, crop)`` float; ``target`` ``(3,)`` = (angle, tx, ty)
     normalized to [-1, 1]; ``angle_deg`` ``()``; ``shift_px`` ``(2,)``; ``meta``.
@@ -78,8 +95,16 @@ class RigidPairDataset(Dataset):
         augment_on: str = "worker",
         eval_jitter: bool = False,
         crop_seed: int | None = None,
+        jitter_views: str = "independent",
+        eval_redraw: str = "crop",
+        fixed: bool = False,
     ) -> None:
         self.augment_on = check_augment_on(augment_on)
+        self.fixed = bool(fixed and train)
+        self.jitter_views, self.eval_redraw = check_choice("jitter_views", jitter_views, JITTER_VIEWS), eval_redraw
+        if train and augment_on == "device" and jitter_views == "shared" and jitter is not None:
+            raise ConfigError("data.jitter_views=shared jitters the crop before the warp, which data.augment_on=device "
+                              "does not render: use data.augment_on=worker, or data.jitter_views=independent")
         if outside not in OUTSIDE:
             raise ConfigError(f"data.outside={outside!r} is unknown; choose one of {', '.join(OUTSIDE)}")
         self.outside = outside
@@ -99,7 +124,8 @@ class RigidPairDataset(Dataset):
     def __getitem__(self, i: int) -> dict:
         src_index = int(self.indices[i // self.pairs_per_image])
         src = np.asarray(self.images[src_index])
-        rng = item_rng(self.train, self.eval_seed, i)
+        rng = item_rng(self.train and not self.fixed, self.eval_seed, i,
+                       pass_seed(self.eval_redraw, None if self.train else self.crop_seed))
         x0, y0 = crop_origin(src.shape[0], self.crop_size, rng if self.train else eval_crop_rng(self.crop_seed, i))
         angle = torch.tensor(rng.uniform(-self.max_angle_deg, self.max_angle_deg), dtype=torch.float64)
         shift = torch.tensor(rng.uniform(-self.max_shift_px, self.max_shift_px, size=2), dtype=torch.float64)
@@ -121,7 +147,14 @@ class RigidPairDataset(Dataset):
             }
 
         c = self.crop_size
+        jittered = self.jitter is not None and (self.train or self.eval_jitter)
+        shared = jittered and self.jitter_views == "shared"
+        if shared:  # one draw; the views are made from the jittered image
+            params = self.jitter.draw(rng)
+            src = self.jitter.apply(src, params) if self.outside == "source" else src
         img1 = src[y0 : y0 + c, x0 : x0 + c]
+        if shared and self.outside == "black":
+            img1 = self.jitter.apply(img1, params)
         M = rigid_matrix(angle, shift, image_center(c)).numpy()
         if self.outside == "source":
             # One warp renders the transformed crop straight from the full source, so pixels that the
@@ -130,7 +163,7 @@ class RigidPairDataset(Dataset):
             img2 = cv2.warpAffine(src, (M @ to_crop)[:2], (c, c), flags=cv2.INTER_LINEAR)
         else:
             img2 = cv2.warpAffine(img1, M[:2], (c, c), flags=cv2.INTER_LINEAR)
-        if self.jitter is not None and (self.train or self.eval_jitter):
+        if jittered and not shared:
             img1, img2 = self.jitter(img1, rng), self.jitter(img2, rng)
 
         return {
@@ -151,6 +184,8 @@ class RigidDataModule(PairDataModule):
         jitter: keyword arguments of :class:`Jitter`, or ``None`` for no augmentation.
         val_pairs_per_image, test_pairs_per_image: seeded evaluation transforms per source image.
         outside, augment_on: see :class:`RigidPairDataset`.
+        fixed_train_pairs: each training pair keeps one seeded crop and transform at every epoch
+            (:class:`RigidPairDataset` ``fixed``); False (the default): a new one each epoch.
     """
 
     def __init__(
@@ -163,10 +198,11 @@ class RigidDataModule(PairDataModule):
         test_pairs_per_image: int = 1,
         outside: str = "source",
         augment_on: str = "worker",
+        fixed_train_pairs: bool = False,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
-        self.outside = outside
+        self.outside, self.fixed_train_pairs = outside, bool(fixed_train_pairs)
         self.augment_on = check_augment_on(augment_on)
         self.max_angle_deg, self.max_shift_px = max_angle_deg, max_shift_px
         self.jitter = Jitter.from_config(jitter)
@@ -201,12 +237,15 @@ class RigidDataModule(PairDataModule):
                     jitter=self.jitter,
                     mean=self.mean,
                     std=self.std,
-                    eval_seed=self.eval_seed + (0 if stage == "val" else 1),
+                    eval_seed=self.eval_seed + {"val": 0, "test": 1, "train": 2}[stage],  # train: fixed pairs only
                     names=[str(n) for n in names],
                     outside=self.outside,
                     augment_on=self.augment_on,
                     eval_jitter=self.eval_jitter,
                     crop_seed=None if stage == "train" else self.eval_crop_seed(stage),
+                    jitter_views=self.jitter_views,
+                    eval_redraw=self.eval_redraw,
+                    fixed=stage == "train" and self.fixed_train_pairs,
                 )
             )
         log.info("data=%s caches in %s: images decoded %d, loaded %d", self.name, self.cache_dir,

@@ -23,18 +23,26 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
+import logging
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, fields
+from functools import partial
 
 import cv2
 import numpy as np
 import torch
+from torch.utils.data import DataLoader, Dataset
 
-from geo_transfer.data.pairs.images import resize
+from geo_transfer.data.pairs.images import available_cpus, resize
 from geo_transfer.errors import ConfigError
 from geo_transfer.geometry.essential import fundamental_from_pose
+from geo_transfer.progress import progress
+
+log = logging.getLogger(__name__)
 
 STAGES = ("train", "val", "test")
+#: Scenes from which they are drawn and rendered by worker processes (:func:`parallel_workers`).
+PARALLEL_FROM = 64
 
 
 @dataclass(frozen=True)
@@ -316,19 +324,64 @@ def render_views(scene: PlanarScene, size: int, photos: list[np.ndarray]) -> tup
     return views[0], views[1]
 
 
-class PairRenderer:
-    """Image loaders of one scene's two views that render both on the first call (textures are shared)."""
+class _Calls(Dataset):
+    """``fn(args[k])`` as item ``k`` (the work of :func:`ordered_map`'s loader workers)."""
 
-    def __init__(self, scene: PlanarScene, size: int, photos: list[np.ndarray]) -> None:
-        self.scene, self.size, self.photos = scene, size, photos
-        self.views: tuple[np.ndarray, np.ndarray] | None = None
+    def __init__(self, fn: Callable, args: Sequence) -> None:
+        self.fn, self.args = fn, args
 
-    def __call__(self, view: int) -> np.ndarray:
-        if self.views is None:
-            self.views = render_views(self.scene, self.size, self.photos)
+    def __len__(self) -> int:
+        return len(self.args)
+
+    def __getitem__(self, k: int):
+        return self.fn(self.args[k])
+
+
+def _one(item):
+    return item
+
+
+def parallel_workers(n: int) -> int:
+    """Processes that draw or render ``n`` scenes: every CPU of the job, none for a few scenes (a worker's start
+    costs more than it saves)."""
+    return available_cpus() if n >= PARALLEL_FROM and available_cpus() > 1 else 0
+
+
+def ordered_map(fn: Callable, args: Sequence, what: str, workers: int | None = None) -> Iterator:
+    """``fn(a)`` for each of ``args`` in order, computed by ``workers`` loader processes
+    (:func:`parallel_workers` if ``None``; 0: here), with :func:`~geo_transfer.progress.progress` shown."""
+    workers = parallel_workers(len(args)) if workers is None else workers
+    calls = _Calls(fn, args)
+    if workers == 0:
+        results = map(calls.__getitem__, range(len(args)))
+    else:
+        results = iter(DataLoader(calls, batch_size=None, num_workers=workers, collate_fn=_one,
+                                  prefetch_factor=4))
+    yield from progress(results, len(args), what, "scenes", log)
+
+
+class ViewStream:
+    """Image loaders of the two views of each scene, rendered in order by :func:`ordered_map` on the first call:
+    ``loader(k, view)`` for k = 0, 1, ... and view 0 then 1, the order in which
+    :func:`~geo_transfer.data.pairs.images.build_image_array` asks for them (nothing is rendered if the views are
+    in the image cache)."""
+
+    def __init__(self, scenes: Sequence[PlanarScene], size: int, photos: list[np.ndarray], what: str) -> None:
+        self.render = partial(render_views, size=size, photos=photos)
+        self.scenes, self.what = scenes, what
+        self.stream: Iterator | None = None
+        self.k, self.views = -1, None
+
+    def __call__(self, k: int, view: int) -> np.ndarray:
+        if self.stream is None:
+            self.stream = ordered_map(self.render, self.scenes, self.what)
+        if view == 0:
+            self.k, self.views = self.k + 1, next(self.stream)
+        if k != self.k:
+            raise RuntimeError(f"scene {k} view {view} asked for out of order (at scene {self.k})")
         out = self.views[view]
         if view == 1:
-            self.views = None  # build_image_array asks for view 0 then view 1; free the pair afterwards
+            self.views = None
         return out
 
 
@@ -369,21 +422,24 @@ def scene_rng(seed: int, stage: str, index: int) -> np.random.Generator:
     return np.random.default_rng([seed, STAGES.index(stage), index])
 
 
+def draw_scene(cfg: PlanarSceneConfig, shapes: list[tuple[int, int]], stage: str, size: int, i: int
+               ) -> tuple[PlanarScene, tuple[np.ndarray, np.ndarray]]:
+    """Scene ``i`` of a stage's pool with its correspondences (redrawn while too few are visible)."""
+    rng = scene_rng(cfg.seed, stage, int(i))
+    for _ in range(20):
+        scene = sample_scene(cfg, shapes, rng, size)
+        pts = scene_points(scene, size, cfg.n_points)
+        if len(pts[0]) >= cfg.min_points:
+            return scene, pts
+    raise ConfigError(f"planar scene {stage}/{i}: fewer than {cfg.min_points} visible points in 20 draws")
+
+
 def stage_scenes(
-    cfg: PlanarSceneConfig, photos: list[np.ndarray], stage: str, indices: np.ndarray, size: int
+    cfg: PlanarSceneConfig, photos: list[np.ndarray], stage: str, indices: np.ndarray, size: int,
+    workers: int | None = None,
 ) -> tuple[list[PlanarScene], list[tuple[np.ndarray, np.ndarray]]]:
-    """The scenes ``indices`` of a stage's pool with their correspondences (redrawn while too few are visible)."""
-    shapes = [p.shape[:2] for p in photos]
-    scenes, points = [], []
-    for i in indices:
-        rng = scene_rng(cfg.seed, stage, int(i))
-        for _ in range(20):
-            scene = sample_scene(cfg, shapes, rng, size)
-            pts = scene_points(scene, size, cfg.n_points)
-            if len(pts[0]) >= cfg.min_points:
-                break
-        else:
-            raise ConfigError(f"planar scene {stage}/{i}: fewer than {cfg.min_points} visible points in 20 draws")
-        scenes.append(scene)
-        points.append(pts)
-    return scenes, points
+    """The scenes ``indices`` of a stage's pool with their correspondences, drawn by ``workers`` processes
+    (:func:`ordered_map`)."""
+    draw = partial(draw_scene, cfg, [p.shape[:2] for p in photos], stage, size)
+    drawn = list(ordered_map(draw, [int(i) for i in indices], f"planar {stage} scenes", workers))
+    return [d[0] for d in drawn], [d[1] for d in drawn]

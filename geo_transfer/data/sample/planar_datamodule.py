@@ -28,7 +28,7 @@ from geo_transfer.data.pairs.device_augment import check_augment_on
 from geo_transfer.data.pairs.fmatrix_dataset import FundamentalPairDataset, PairRecord
 from geo_transfer.data.pairs.images import build_image_array
 from geo_transfer.data.pairs.subsets import random_parts, subset_indices
-from geo_transfer.data.planar.planar_scenes import STAGES, PairRenderer, PlanarSceneConfig, stage_scenes
+from geo_transfer.data.planar.planar_scenes import STAGES, PlanarSceneConfig, ViewStream, stage_scenes
 from geo_transfer.data.sample.photos import photo_groups, texture_photo
 from geo_transfer.errors import ConfigError
 
@@ -88,10 +88,10 @@ class PlanarDataModule(PairDataModule):
             scenes, points = stage_scenes(cfg, photos, stage, indices, size)
             ident = f"{cfg.key()}|{','.join(names)}"
             loaders, view_names = [], []
-            for i, scene in zip(indices, scenes, strict=True):
-                renderer = PairRenderer(scene, size, photos)
+            stream = ViewStream(scenes, size, photos, f"planar {stage} views")
+            for k, i in enumerate(indices):
                 for view in (0, 1):
-                    loaders.append(partial(renderer, view))
+                    loaders.append(partial(stream, k, view))
                     view_names.append(f"planar|{stage}|{int(i)}|{view}|{ident}")
             images = build_image_array(loaders, view_names, size, self.cache_dir, f"sample-planar-{stage}",
                                        self.grayscale)

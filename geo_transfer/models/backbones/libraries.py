@@ -142,6 +142,7 @@ def timm_cnn_stages(name: str, model: nn.Module) -> tuple[list[str], list[str]]:
     raise TypeError(f"backbone {name!r}: no stage layout known for timm class {type(model).__name__}")
 
 
-def plain_timm_model(model_id: str) -> nn.Module:
-    """A timm model at random init with its default head: the key names a converted state dict must match."""
-    return timm.create_model(model_id)
+def plain_timm_model(model_id: str, **kwargs) -> nn.Module:
+    """A timm model at random init with its default head (``kwargs``: e.g. a ViT's ``img_size``): the key names
+    and shapes a converted state dict must match."""
+    return timm.create_model(model_id, **kwargs)

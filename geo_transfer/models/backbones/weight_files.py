@@ -107,6 +107,25 @@ def _layout_sha256(layout: dict[str, tuple[str, tuple[int, ...]]]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def save_safetensors(tensors: dict, path: Path, metadata: dict[str, str] | None = None) -> None:
+    """Write ``tensors`` to ``path`` as safetensors, atomically (parallel ranks may race), with the permissions of
+    any other output: safetensors creates its file 0600, and a weights folder shared by a group must stay readable
+    to it, so the file gets ``0666`` less the umask."""
+    from safetensors.torch import save_file
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        save_file(tensors, str(tmp), metadata=metadata)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_provenance(path: Path, name: str, source: str, source_sha256: str | None = None,
                      weights_dir: str | os.PathLike | None = None) -> dict:
     """Write the provenance record of a weight file that was just made (converted or downloaded).

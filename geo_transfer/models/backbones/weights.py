@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
-from safetensors.torch import save_file
 from torch import nn
 
 import geo_transfer.models.backbones.libraries as libraries
@@ -29,6 +28,7 @@ from geo_transfer.models.backbones.weight_files import (
     WeightsMismatchError,
     WeightsNotFoundError,
     read_provenance,
+    save_safetensors,
     sha256_of,
     verify_weights,
     weights_path,
@@ -108,16 +108,8 @@ def _fetch_hint(name: str, weights_dir: str | os.PathLike) -> str:
 
 def _save_state_dict(model: nn.Module, path: Path) -> None:
     """Write ``model.state_dict()`` to ``path`` as safetensors, atomically (parallel ranks may race)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     # Clones give every tensor its own storage, which safetensors requires.
-    save_file({k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
-    # safetensors creates the file 0600; give it the permissions of any other output (umask), so that a
-    # weights folder shared by a group stays readable to it
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
+    save_safetensors({k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}, path)
 
 
 def weights_record(backbone: Backbone, checkpoint: str | os.PathLike | None = None) -> dict[str, str | None]:

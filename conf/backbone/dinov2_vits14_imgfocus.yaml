@@ -1,0 +1,2 @@
+defaults: [_defaults]
+name: dinov2_vits14_imgfocus
