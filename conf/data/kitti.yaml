@@ -19,7 +19,8 @@ n: null                    # training pairs (null = the whole split)
 ratio: null                # instead of n: the share of each training sequence its window takes (max(8, int(len * ratio))
                            # pairs per sequence, the authors' size axis); the protocol's val_window follows it
 split: 0
-n_splits: 3                # each training sequence is cut into 3 equal contiguous parts, one per split (paper)
+n_splits: 3                # each training sequence is cut into 3 equal, disjoint parts (paper), one per split,
+                           # each contiguous (ours, like the authors' head/mid/tail windows)
 subset_mode: window        # authors: a contiguous window per sequence part (head/mid/tail), length proportional to
                            # the sequence (Dataset.py get_dataloader_stereo) | random: n pairs drawn from the part
 subset_seed: 0             # subset_mode=random only

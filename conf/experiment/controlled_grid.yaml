@@ -1,7 +1,7 @@
 # @package _global_
 # CNN vs ViT at equal pretraining (docs/backbones.md): the two pairs whose CNN and ViT share their training data and
 # objective -- DINOv3 on LVD-1689M (ConvNeXt-B, ViT-B/16) and CLIP on LAION-400M (ConvNeXt-B, ViT-B/16) -- on the F
-# task with kitti_grid's protocol: the authors' data ratios x three splits, the paper's budget (protocol=authors).
+# task with kitti_grid's protocol: the authors' data ratios x three splits, the authors' code's budget (protocol=authors).
 # The paper's own comparison changes the pretraining with the architecture; here only the architecture changes.
 #   python train.py -m experiment=controlled_grid                 # 4 x 9 x 3 = 108 jobs
 #   python -m geo_transfer.run.sweeps plan experiment=controlled_grid

@@ -23,7 +23,7 @@ backbone:
   img_size: 224            # paper
 # Training a new head and the last stages in a few hundred steps needs these departures from the paper's settings:
 optim:
-  lr: 1.0e-3               # paper: 1e-4 over 3000 steps; 10x here for a 15x shorter budget
+  lr: 1.0e-3               # paper: 1e-4; 10x here for a budget 15x shorter than our default 3000 steps
   backbone_lr: null
   weight_decay: 0.0
 task:

@@ -4,7 +4,8 @@
 # at which; ours: the largest, 4048, split 0).
 #   python train.py -m experiment=rigid_hparams                   # 2 x 2 x 7 = 28 jobs
 #   python train.py -m experiment=rigid_hparams data.n=256        # at another size
-# rigid_grid uses lr 1e-4 and batch 32 (conf/train.yaml, conf/data/imagenette.yaml): the paper's reported setting.
+# rigid_grid uses lr 1e-4 and batch 32 (conf/train.yaml, conf/data/imagenette.yaml): the paper does not say which
+# pair it chose; 32 is the authors' loaders' batch (docs/protocol.md, rigid batch), 1e-4 ours (the F task's lr).
 defaults:
   - rigid_grid
   - _self_

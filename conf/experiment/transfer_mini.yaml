@@ -59,7 +59,7 @@ trainer:
   val_check_interval: 50
   enable_progress_bar: false
 test:
-  ckpt: best               # best val SED, as the paper's protocol
+  ckpt: best               # best val SED (ours; the paper does not say which checkpoint it tests)
 panel_pairs: 0
 
 hydra:

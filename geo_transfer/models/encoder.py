@@ -9,7 +9,8 @@ them by the correlation of every position of the second map with every position 
 geometric regression needs to read is where each part of one view lies in the other.
 
 Features (``features``): ``conv`` (paper default) applies two 3x3 convolutions (256 and 512
-channels, each with BatchNorm and ReLU) and a location-aware max-pool; ``spatial`` flattens the
+channels, each followed by BatchNorm and ReLU: the paper names both without fixing their order; ours is
+Conv, BN, ReLU) and a location-aware max-pool; ``spatial`` flattens the
 fused map; ``gap`` averages it over space; ``cls`` uses the CLS tokens of a ViT (fused the same way).
 """
 

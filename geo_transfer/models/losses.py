@@ -1,4 +1,4 @@
-"""Training losses of the two tasks (paper Sec. 3)."""
+"""Training losses of the two tasks (paper: the loss functions of the rigid and F sections, Appendix A)."""
 
 from __future__ import annotations
 

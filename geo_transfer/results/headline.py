@@ -3,8 +3,8 @@
 - The *headline table* has one row per backbone and training size, one column per metric
   (:data:`HEADLINE_METRICS`: the epipolar distances, then the relative-pose errors and AUCs), and the
   baselines as rows beside the backbones (one per size, since ``constant`` depends on the training split).
-- The *paper's layout* has one row per backbone (and baseline) and, per training size, an SED and an AD column,
-  as the paper's tables print them.
+- The *paper's layout* has one row per backbone (and baseline) and, per training size, an SED and an AD column:
+  the values the paper's figures plot, laid out as a table.
 
 Both are built from :func:`~geo_transfer.results.tables.summary_table` (mean ± std over splits, baselines
 counted once per test set), so their numbers are those of the per-metric tables.

@@ -16,7 +16,8 @@ Pairings:
   camera moved less than ``min_baseline`` metres (the car standing still) are skipped and counted.
 
 The training pool is cut into ``n_splits`` disjoint few-shot parts by cutting every training sequence into
-that many equal contiguous chunks, as the paper does, so neighbouring near-identical frames stay in one part.
+that many equal, disjoint chunks (the paper's words), each contiguous (ours, like the authors' head / mid /
+tail windows), so neighbouring near-identical frames stay in one part.
 """
 
 from __future__ import annotations

@@ -58,7 +58,8 @@ class FundamentalDataModule(PairDataModule):
 
     Subclasses list the candidate pairs of each stage in :meth:`pair_pools` and may override how the training
     pool is cut into disjoint few-shot parts (:meth:`train_parts`; default: each sequence into ``n_splits``
-    equal contiguous chunks, as the paper does for KITTI).
+    equal contiguous chunks: the paper's KITTI parts are equal and disjoint; contiguous is ours, like the
+    authors' head / mid / tail windows).
 
     Args (beyond :class:`~geo_transfer.data.pairs.base.PairDataModule`):
         pairing: ``stereo`` (the two cameras of one frame) or ``sequential`` (one camera at frames i, i + gap).

@@ -180,7 +180,8 @@ class RigidDataModule(PairDataModule):
     """Base of the rigid-task data modules; subclasses say where the source images come from.
 
     Args (beyond :class:`PairDataModule`):
-        max_angle_deg, max_shift_px: transform ranges (paper: 30 degrees, 32 pixels).
+        max_angle_deg, max_shift_px: transform ranges (paper: 30 degrees, 32; it gives the shift no unit:
+            pixels, as its errors).
         jitter: keyword arguments of :class:`Jitter`, or ``None`` for no augmentation.
         val_pairs_per_image, test_pairs_per_image: seeded evaluation transforms per source image.
         outside, augment_on: see :class:`RigidPairDataset`.

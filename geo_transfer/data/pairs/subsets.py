@@ -1,7 +1,8 @@
 """Few-shot training subsets: nested across sizes, disjoint across splits.
 
 The training pool is first divided into ``n_splits`` disjoint *parts* (randomly, or as contiguous
-chunks of each sequence as the paper does for KITTI). Split ``s`` of size ``n`` is the first ``n``
+chunks of each sequence for KITTI: the paper's parts are equal and disjoint; contiguous is ours, like the
+authors' head / mid / tail windows). Split ``s`` of size ``n`` is the first ``n``
 items of a fixed, seeded permutation of part ``s``. Hence, for one split, the subset of size 32 is
 contained in the subset of size 64, and subsets of different splits never share an item, whatever
 their sizes. The permutation depends on ``subset_seed`` only, not on the training seed, so runs

@@ -39,8 +39,9 @@ def _selected(names: Sequence[str], tags: Sequence[str]) -> list[str]:
 
 def list_backbones(weights_dir: str, tags: Sequence[str] = ()) -> None:
     """Print the registry: one row per backbone with its parameter counts, counted on the meta device (no memory,
-    no weights): ``params`` the tower as released (heads included, the paper's Table 1 convention), ``in_use``
-    what the encoder runs (heads and pools it does not use dropped), ``table1`` the paper's value."""
+    no weights): ``params`` the tower as released (heads included: our counting rule, the paper gives counts
+    only; docs/results.md compares them), ``in_use`` what the encoder runs (heads and pools it does not use
+    dropped), ``table1`` the paper's value."""
     header = ["name", "family", "library", "tags", "source", "params", "in_use", "table1", "weights"]
     rows = []
     for name in _selected([], tags) if tags else list(BACKBONES):

@@ -62,7 +62,8 @@ class Backbone(nn.Module):
         has_cls: whether ``forward`` returns a CLS token.
         num_blocks: transformer blocks (ViT) or stages (CNN): the unit of ``freeze_blocks``.
         paper_params: parameters of the whole pretrained tower as released, heads included (ImageNet classifier,
-            CLIP attention pool / projection), which is how the paper's Table 1 counts them.
+            CLIP attention pool / projection): our counting rule, the paper gives counts only (docs/results.md
+            compares ours with Table 1's).
         model: the library module (timm model, or the open_clip image tower), stripped of parts the forward
             does not use so that every parameter receives a gradient (as DDP requires).
         weights_file: the local file the pretrained weights were read from (set by :func:`create_backbone`);
