@@ -6,7 +6,7 @@ defaults:
   - data: imagenette
   - task: rigid            # task=fmatrix switches data to kitti unless data= is given too
   - backbone: dino_vitb16
-  - scheduler: null        # cosine: the learning rate decays to 0 over the run (conf/scheduler/); null: constant (paper)
+  - scheduler: null        # cosine: the learning rate decays to 0 over the run (conf/scheduler/); null: constant (the paper names no schedule)
   - adaptation: null       # lora | freeze_0 ... freeze_12: finetune and backbone.freeze_blocks as one choice (conf/adaptation/, experiment=adapters_grid)
   - encoder: default
   - trainer: default
@@ -33,10 +33,10 @@ sweep_name: null           # -m sweeps: the sweep's directory name (null: from i
 optim:                     # the optimizer over two parameter groups, head + encoder convs and backbone (models/module.py)
   _target_: torch.optim.Adam   # paper: Adam; any torch.optim class, e.g. optim._target_=torch.optim.AdamW
   _partial_: true          # built by the module once the parameters exist
-  lr: 1.0e-4               # paper: 1e-4 (6e-5 for some runs)
+  lr: 1.0e-4               # paper: 1e-4 (its rigid search also tried 6e-5)
   backbone_lr: null        # the backbone group's lr (null = lr); read by the module, not passed to the class
   weight_decay: 0.0
-  fused: null              # null: the fused kernel on a GPU, PyTorch's default elsewhere | true | false (read by the module)
+  fused: null              # null: the fused kernel on a GPU, PyTorch's default elsewhere | true (also on the CPU: Adam, AdamW, SGD, Adagrad; docs/performance.md) | false (read by the module)
 
 model:                     # how the network runs (not what it is: checkpoints do not depend on these)
   compile: false           # torch.compile the backbone; off: not yet measured on a GPU (benchmarks/throughput.py --compile), and each run pays the compile time again

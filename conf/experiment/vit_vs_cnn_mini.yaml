@@ -2,8 +2,9 @@
 # The paper's question on a CPU with no network: a pretrained ViT against a pretrained CNN, each also at random
 # init, across training sizes, on both tasks (docs/backbones.md, "ViT vs CNN on a CPU"):
 #   python -m geo_transfer.run.sweeps plan experiment=vit_vs_cnn_mini   # 2 tasks x 2 backbones x 2 inits x 3 sizes x 2 splits = 48 jobs, 200 steps each
-# Cost: the fixed backbones' maps of 29,328 images and 9,600 steps on them; aimed at 45 min on 2 idle cores, not yet
-# measured there (docs/backbones.md, "ViT vs CNN on a CPU", gives the rates measured on shared cores).
+# Cost: the fixed backbones' maps of 29,328 images and 9,600 steps on them. Designed for 45 min on 2 idle cores, it
+# takes about 2-2.5 h there (timed job by job: a ViT job 3.5-5 min, its 103 M-parameter head at 0.9 s a step;
+# docs/backbones.md, "ViT vs CNN on a CPU", says what would bring it to its aim).
 #   python train.py -m experiment=vit_vs_cnn_mini
 #   python -m geo_transfer.results outputs/multiruns/vit_vs_cnn_mini --out outputs/vit_vs_cnn_mini_results
 # The results draw init_<task>_sample_..._<metric>.png: error against training size, one colour per backbone, solid
@@ -25,6 +26,8 @@ defaults:
 
 seed: 0
 finetune: head_conv        # both backbones fixed, pretrained or random
+optim:
+  fused: true              # Adam's fused kernel on the CPU: the ViT's 103 M-parameter head spent 44 % of a step in PyTorch's CPU loop (docs/performance.md)
 budget:
   mode: steps
 data:

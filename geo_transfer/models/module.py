@@ -175,7 +175,9 @@ class GeoTransferModule(L.LightningModule):
         exist; the paper's Adam when absent) and its arguments; two keys are the module's own and are not passed to
         the class: ``backbone_lr``, the learning rate of the backbone's group (``None``: ``lr``), and ``fused``
         (``None``: the fused CUDA kernel when the parameters are on a GPU, the same update up to rounding; else
-        the class's default). The groups, in this order: the trainable parameters outside the backbone (encoder
+        the class's default; ``True`` takes the fused kernel on the CPU too, where PyTorch has one: Adam, AdamW,
+        SGD, Adagrad, several times faster than the CPU's single-tensor loop for a large head, and a different
+        rounding, which a short run amplifies: docs/performance.md). The groups, in this order: the trainable parameters outside the backbone (encoder
         convolutions and head) at ``lr``, then the backbone's trainable ones. ``lr`` defaults to the paper's 1e-4.
 
         ``scheduler`` (``None``: a constant learning rate) names a ``torch.optim.lr_scheduler`` class the same
