@@ -241,13 +241,16 @@ def stage_maps(backbone, dataset, device: torch.device, dtype: str, path: Path |
                     stage)
         return None
 
-    if path is not None and (maps := stored()) is not None:
+    def read(maps: np.ndarray) -> tuple[PairMaps, bool]:
         return PairMaps(dataset, maps, [without_images(dataset, i) for i in range(len(dataset))], side), True
+
+    if path is not None and (maps := stored()) is not None:
+        return read(maps)
     if path is None:
         return PairMaps(dataset, *compute_maps(backbone, dataset, device, dtype, what, workers=workers)), False
     with BuildLock(path.with_name(f".{path.name}.lock"), what=what + f" ({path})") as lock:
         if (maps := stored()) is not None:  # stored while this run waited
-            return PairMaps(dataset, maps, [without_images(dataset, i) for i in range(len(dataset))], side), True
+            return read(maps)
         maps, items, side = compute_maps(backbone, dataset, device, dtype, what, lock, workers)
         atomic_save_npy(path, maps.view(np.uint8))
     del maps
