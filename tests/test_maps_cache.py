@@ -22,7 +22,8 @@ from conftest import FAST_COMMON, compose
 CACHEABLE = ["task=fmatrix", "model.maps_dtype=float32", "data=sample", *FAST_COMMON, "f_head=orthonormal", "finetune=head_conv",
              "++data.scene.crop=center", "data.jitter=null", "panel_pairs=0", "++data.scene.train_scenes=12",
              "++data.scene.val_scenes=4", "++data.scene.test_scenes=6", "trainer.max_steps=6",
-             "trainer.val_check_interval=3", "data.batch_size=4"]
+             "trainer.val_check_interval=3", "data.batch_size=4",
+             "task.head.hidden=[32,32]"]  # a small head: the maps are what is tested
 
 
 @pytest.mark.parametrize("head", [["f_head=orthonormal"],

@@ -46,7 +46,8 @@ def test_a_prepared_grid_job_computes_nothing(shared_data, tmp_path, monkeypatch
     # a job of that grid (its second one), trained for two steps: every pair and image comes from the caches
     job = compose(["experiment=kitti_grid", "backbone=tiny_resnet", *data, "data.n=3", "data.split=1", "trainer=cpu",
                    "logger=none", "data.num_workers=0", "data.batch_size=2", "trainer.enable_progress_bar=false",
-                   "budget.mode=steps", "trainer.max_steps=2", "trainer.val_check_interval=2", "panel_pairs=0"],
+                   "budget.mode=steps", "trainer.max_steps=2", "trainer.val_check_interval=2", "panel_pairs=0",
+                   "task.head.hidden=[32,32]"],
                   tmp_path)
     assert str(job.data.cache_dir) == str(tmp_path / "cache")
     caplog.clear()

@@ -228,7 +228,7 @@ def test_f_run_reports_pooled_metrics_for_the_model_and_every_baseline(tmp_path)
                    "data.batch_size=4", "data.num_workers=0", "trainer.enable_progress_bar=false", "panel_pairs=0",
                    "+data.scene.train_scenes=8", "+data.scene.val_scenes=4", "+data.scene.test_scenes=8",
                    "trainer.max_steps=2", "trainer.val_check_interval=2", "+trainer.limit_val_batches=1",
-                   "budget.stopping=none"], tmp_path)  # two steps: no stopping rule, no not-learning retry
+                   "budget.stopping=none", "task.head.hidden=[32,32]"], tmp_path)  # two steps: no stopping rule, no not-learning retry
     m = train(cfg)
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert on_disk["test"].keys() >= {"sed", "sed_pooled", "ad", "ad_pooled", "re1"}

@@ -70,7 +70,7 @@ def test_fmatrix_run_on_planar_scenes_reports_the_f_baselines(tmp_path):
     cfg = compose(["task=fmatrix", "data=sample", "backbone=tiny_vit", "trainer=cpu", "logger=tensorboard",
                    "data.batch_size=4", "data.num_workers=0", "trainer.enable_progress_bar=false",
                    "+data.scene.train_scenes=8", "+data.scene.val_scenes=4", "+data.scene.test_scenes=8", *SHORT,
-                   "trainer.log_every_n_steps=1", "budget.stopping=none"], tmp_path)  # no not-learning retry
+                   "trainer.log_every_n_steps=1", "budget.stopping=none", "task.head.hidden=[32,32]"], tmp_path)  # no not-learning retry
     m = train(cfg)
     assert (m["task"], m["data"], m["family"]) == ("fmatrix", "sample", "vit")
     assert set(m["test"]) >= {"sed", "ad", "sampson"}
