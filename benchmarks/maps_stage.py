@@ -14,10 +14,13 @@ test pools scaled by the same factor; a fresh cache folder):
       every step is per pair);
   (3) with ``--f-sanity``, the wall time and peak RSS of ``python train.py experiment=f_sanity`` run twice on
       an empty cache folder, seed 0 then seed 1 (the second reads the first's maps), each under
-      ``/usr/bin/time -v``.
+      ``/usr/bin/time -v``; with ``--before REV`` first the same seed-0 run of the tree at git revision ``REV``
+      (checked out into a temporary worktree, on its own empty cache folder), so that before and now are timed
+      in one run.
 
     python benchmarks/maps_stage.py [--scenes 256]
-    python benchmarks/maps_stage.py --scenes 0 --f-sanity --cache /tmp/f_sanity_cache   # (3) alone, ~20 min
+    python benchmarks/maps_stage.py --scenes 0 --f-sanity --cache /tmp/f_sanity_cache   # (3) alone, ~15 min
+    python benchmarks/maps_stage.py --scenes 0 --f-sanity --before 508c4ff --cache /tmp/fsc   # and the tree before
 
 Every ratio is measured within this one run, so machine load affects both sides alike.
 """
@@ -166,12 +169,13 @@ def print_breakdown(rows: dict[str, tuple[dict[str, float], int]]) -> None:
               f"{s['draw scenes'] / pairs * n:5.0f} s)")
 
 
-def timed_run(args: list[str], env: dict[str, str], log: Path) -> dict[str, float]:
-    """Wall seconds, peak RSS (GB) and the maps line of ``python train.py args`` under ``/usr/bin/time -v``."""
+def timed_run(args: list[str], env: dict[str, str], log: Path, root: Path = ROOT) -> dict[str, float]:
+    """Wall seconds, peak RSS (GB) and the maps line of ``python train.py args`` (the tree at ``root``) under
+    ``/usr/bin/time -v``."""
     t = time.perf_counter()
     with open(log, "w") as f:
-        rc = subprocess.call(["/usr/bin/time", "-v", sys.executable, str(ROOT / "train.py"), *args], stdout=f,
-                             stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+        rc = subprocess.call(["/usr/bin/time", "-v", sys.executable, str(root / "train.py"), *args], stdout=f,
+                             stderr=subprocess.STDOUT, env=env, cwd=root)
     wall = time.perf_counter() - t
     text = log.read_text()
     rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
@@ -180,15 +184,38 @@ def timed_run(args: list[str], env: dict[str, str], log: Path) -> dict[str, floa
             "maps": maps.group(1) if maps else "?"}
 
 
+def test_line(log: Path) -> str:
+    """The test rotation, translation and SED of an f_sanity run's printed table (``?`` where missing)."""
+    text = log.read_text()
+    cells = [re.search(rf"^{name}\s+(\S+)", text, re.M) for name in ("rot_err_deg", "t_err_deg", "sed")]
+    return "test rot. / transl. / SED " + " / ".join(c.group(1) if c else "?" for c in cells)
+
+
+def f_sanity_before(rev: str, cache: Path) -> None:
+    """f_sanity seed 0 of the tree at ``rev`` on its own empty cache folder, ``cache / "before"``."""
+    tree = cache / "before-tree"
+    subprocess.check_call(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        env = {**os.environ, "GEO_TRANSFER_CACHE": str(cache / "before"), "GEO_TRANSFER_LOGS": str(cache / "logs"),
+               "GEO_TRANSFER_WEIGHTS": str(ROOT / "weights"), "PYTHONPATH": str(tree)}
+        r = timed_run(["experiment=f_sanity", "seed=0", f"hydra.run.dir={cache}/before-run0"], env,
+                      cache / "before-run0.log", root=tree)
+        print(f"f_sanity seed=0 at {rev}: rc {r['rc']}, {r['wall_s']:.0f} s, peak RSS {r['peak_rss_gb']:.2f} GB; "
+              f"{r['maps']}; {test_line(cache / 'before-run0.log')}", flush=True)
+    finally:
+        subprocess.call(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)])
+
+
 def f_sanity_twice(cache: Path) -> None:
     cache.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "GEO_TRANSFER_CACHE": str(cache), "GEO_TRANSFER_LOGS": str(cache / "logs"),
-           "PYTHONPATH": str(ROOT)}
+           "GEO_TRANSFER_WEIGHTS": str(ROOT / "weights"), "PYTHONPATH": str(ROOT)}
     for seed in (0, 1):
         r = timed_run(["experiment=f_sanity", f"seed={seed}", f"hydra.run.dir={cache}/run{seed}"], env,
                       cache / f"run{seed}.log")
         print(f"f_sanity seed={seed}: rc {r['rc']}, {r['wall_s']:.0f} s, peak RSS {r['peak_rss_gb']:.2f} GB; "
-              f"{r['maps']}", flush=True)
+              f"{r['maps']}; {test_line(cache / f'run{seed}.log')}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -196,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", type=int, default=256, help="training scenes of the breakdown (0: none)")
     ap.add_argument("--f-sanity", action="store_true", help="(3): two real f_sanity runs")
     ap.add_argument("--cache", type=Path, help="(3): an empty cache folder for the two runs")
+    ap.add_argument("--before", metavar="REV", help="(3): first a seed-0 run of the tree at this git revision")
     args = ap.parse_args(argv)
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start", flush=True)
     if args.scenes:
@@ -203,7 +231,11 @@ def main(argv: list[str] | None = None) -> int:
                 "now (workers, f16 stored)": breakdown(args.scenes, True, "float16", 1)}
         print_breakdown(rows)
     if args.f_sanity:
-        f_sanity_twice(args.cache or Path(tempfile.mkdtemp(prefix="f_sanity_")))
+        cache = args.cache or Path(tempfile.mkdtemp(prefix="f_sanity_"))
+        cache.mkdir(parents=True, exist_ok=True)
+        if args.before:
+            f_sanity_before(args.before, cache)
+        f_sanity_twice(cache)
     print(f"load average {os.getloadavg()[0]:.1f} at the end", flush=True)
     return 0
 

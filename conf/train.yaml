@@ -42,6 +42,7 @@ model:                     # how the network runs (not what it is: checkpoints d
   compile: false           # torch.compile the backbone; off: not yet measured on a GPU (benchmarks/throughput.py --compile), and each run pays the compile time again
   cache_maps: false        # a fixed backbone's maps of every pair computed once, then the encoder convs + head train on them: the same optimization, ~10x faster on a CPU; needs finetune=head_conv|head on items equal at every epoch (centre crops, no jitter), refused otherwise (geo_transfer/run/maps_cache.py); stored under paths.cache_dir/maps and read by every later run on the same backbone and pairs (any seed, head, loss)
   maps_dtype: float16      # how the stored maps are kept: float16 (half the memory; the same metrics, docs/performance.md) | float32 (bit-for-bit the maps of a run on the images)
+  maps_engine: torch       # what runs the fixed backbone while its maps are computed: torch (the module) | onnxruntime (the module exported to ONNX in memory, ONNX Runtime's CPU kernels: Lite0 3x faster on a CPU, maps within 4e-5; docs/performance.md)
 
 test:
   ckpt: best               # best | last: which checkpoint is tested

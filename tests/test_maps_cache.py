@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import shutil
+import sys
 
 import lightning as L
 import numpy as np
@@ -82,19 +83,21 @@ def base_maps(tmp_path_factory):
     (["data.mean=[0.4,0.5,0.6]"], ["train", "val", "test"]),  # normalization (tiny_resnet's: 0.5)
     (["model.maps_dtype=float16"], ["train", "val", "test"]),
     (["++data.scene.seed=1"], ["train", "val", "test"]),  # other scenes
-    (["++data.scene.train_scenes=10"], ["train", "val", "test"]),  # another pool (the key is one per run)
-    (["data.test_photos=[chelsea]"], ["train", "val", "test"]),  # another data set
+    (["++data.scene.train_scenes=10"], ["train"]),  # another training pool; the evaluation scenes are the same
+    (["data.n=6"], ["train"]),  # a training size: the evaluation maps are the grid's, keyed by their images
+    (["data.split=1"], ["train"]),
+    (["++data.scene.test_scenes=5"], ["train", "test"]),  # the config of the training maps holds every data key
     (["optim.lr=0.01", "f_head=pose", "task.loss.rotation=10", "data.batch_size=2", "trainer.max_steps=3",
       "data.num_workers=1"], []),  # nothing the maps depend on
-], ids=["weights", "backbone", "input-size", "normalization", "dtype", "scene-seed", "pool", "data-set", "head-lr"])
+], ids=["weights", "backbone", "input-size", "normalization", "dtype", "scene-seed", "pool", "size", "split",
+        "test-scenes", "head-lr"])
 def test_a_change_of_what_the_maps_depend_on_computes_new_ones(tmp_path, base_maps, overrides, computed):
     cache, (base, done) = base_maps
     maps, now = maps_of(overrides, tmp_path, cache)
     assert now["computed"] == computed
-    assert (now["key"] == done["key"]) == (not computed)
-    if not computed:
-        for stage in ("train", "val", "test"):
-            np.testing.assert_array_equal(maps[stage].maps, base[stage].maps)
+    assert [s for s in ("train", "val", "test") if now["keys"][s] != done["keys"][s]] == computed
+    for stage in {"train", "val", "test"} - set(computed):  # read: the maps the base run computed
+        np.testing.assert_array_equal(maps[stage].maps, base[stage].maps)
     if "backbone=tiny_vit" in overrides:
         assert maps["train"].maps.shape[2:] != base["train"].maps.shape[2:]
 
@@ -105,8 +108,8 @@ def test_stored_maps_that_are_not_the_backbones_are_computed_again(tmp_path, bas
     _, other = maps_of(["data.mean=[0.4,0.5,0.6]"], tmp_path, tmp_path / "cache")
     for stage in ("train", "val", "test"):  # the maps of other inputs under the base key, digest and all
         for suffix in (".npy", ".npy.sha256"):
-            shutil.copy(tmp_path / "cache" / "maps" / f"{stage}-{other['key']}{suffix}",
-                        tmp_path / "cache" / "maps" / f"{stage}-{done['key']}{suffix}")
+            shutil.copy(tmp_path / "cache" / "maps" / f"{stage}-{other['keys'][stage]}{suffix}",
+                        tmp_path / "cache" / "maps" / f"{stage}-{done['keys'][stage]}{suffix}")
     with caplog.at_level(logging.WARNING, logger="geo_transfer.run.maps_cache"):
         maps, now = maps_of([], tmp_path, tmp_path / "cache")
     assert now["computed"] == ["train", "val", "test"]
@@ -171,3 +174,23 @@ def test_the_items_kept_beside_the_maps_hold_no_worker_memory():
     assert maps.shape == (20, 2, 2, 4, 4) and side == 8
     assert [float(it["target"][0]) for it in items] == list(range(20))
     assert not any(it["target"].is_shared() or it["meta"]["xy"].is_shared() for it in items)
+
+
+def test_onnxruntime_computes_the_modules_maps_under_its_own_key(tmp_path, base_maps, caplog):
+    cache, (base, done) = base_maps
+    maps, now = maps_of(["model.maps_engine=onnxruntime"], tmp_path, cache)
+    assert now["computed"] == ["train", "val", "test"]
+    assert all(now["keys"][s] != done["keys"][s] for s in ("train", "val", "test"))  # never mixed with the module's
+    for stage in ("train", "val", "test"):  # the module's maps (float32, stored by the base run) to rounding
+        scale = float(np.abs(base[stage].maps).max())
+        np.testing.assert_allclose(maps[stage].maps, base[stage].maps, rtol=0, atol=1e-5 * scale)
+    with caplog.at_level(logging.WARNING, logger="geo_transfer.run.maps_cache"):
+        _, again = maps_of(["model.maps_engine=onnxruntime", "optim.lr=0.01"], tmp_path, cache)
+    assert again["read"] == ["train", "val", "test"] and "differ" not in caplog.text  # checked against the module
+
+
+def test_onnxruntime_missing_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import onnxruntime raises ImportError
+    with pytest.raises(ConfigError, match="pip install onnxruntime"):
+        maps_of(["model.maps_engine=onnxruntime"], tmp_path, tmp_path / "cache")
+    assert not list((tmp_path / "cache" / "maps").glob("*"))  # refused before any maps were computed

@@ -113,6 +113,10 @@ def test_vit_vs_cnn_mini_arms(tmp_path):
     assert f.task.head.parametrization == "pose" and f.data.scene.crop == "center" and rigid.data.fixed_train_pairs
     assert f.data.scene.train_scenes >= 2 * 256 and f.data.n_splits == rigid.data.n_splits == 2
     assert tuple(rigid.data.mean) == BACKBONES["dinov2_vits14_imgfocus"].mean and rigid.backbone.img_size == 224
+    # the pool window by backbone: the ViT's 16 x 16 grid and Lite0's 7 x 7 both pooled to a few cells a side
+    other = compose(["experiment=vit_vs_cnn_mini", "backbone=tiny_resnet"], tmp_path)
+    assert (rigid.encoder.pool_kernel, f.encoder.pool_kernel, other.encoder.pool_kernel) == (4, 2, 2)
+    assert rigid.optim.lr == f.optim.lr == 1e-4  # the paper's (in its rigid grid)
     jobs = plan(["experiment=vit_vs_cnn_mini"])
     assert len(jobs) == 48 and {j.steps for j in jobs} == {rigid.trainer.max_steps, f.trainer.max_steps}
 

@@ -12,9 +12,10 @@
 #   constant F   rot. 10.20     transl. 56.1      SED 3,640       AUC@10 0.004
 #   no rotation  rot. 7.69 (the test pairs' mean angle: what R_hat = I scores)
 # i.e. rotation and translation are read from images never seen, clearly better than either uninformed guess, far from the
-# eight-point algorithm on the GT points (2e-6 deg); with the default float16 stored maps: rot. 6.18, transl. 48.8,
-# SED 487 (seed 0; docs/performance.md). 482 s on 2 idle cores, the maps 190 s of it; 273 s for another seed,
-# which reads the stored maps (paths.cache_dir/maps) in 2 s. With the default 8-degree rotations nothing measured
+# eight-point algorithm on the GT points (2e-6 deg); with the float16 stored maps computed by ONNX Runtime and fused
+# Adam (below): rot. 6.19, transl. 49.8, SED 422 (seed 0; docs/performance.md). 368 s on 2 idle cores, the maps
+# 112 s of it; 238 s for another seed, which reads the stored maps (paths.cache_dir/maps) in 4 s (the tree before
+# the maps were stored: 594 s, 11.7 GB peak RSS; now 2.9 GB). With the default 8-degree rotations nothing measured
 # reads the rotation better than "no rotation" by more than its standard error (docs/f_learning.md).
 defaults:
   - override /data: sample
@@ -32,10 +33,12 @@ backbone:
   pretrained: true
 model:
   cache_maps: true         # the fixed backbone's maps of every pair once, stored (paths.cache_dir/maps: a second seed or loss weight reads them), then ~0.3 s a step on a CPU
+  maps_engine: onnxruntime # Lite0's maps computed by ONNX Runtime: 3x its PyTorch forward on a CPU (docs/performance.md)
 encoder:
   inputs: correlation      # Rocco et al.'s correlation of the two 7 x 7 maps, 49 channels (not the paper's)
 optim:
   lr: 1.0e-4               # paper
+  fused: true              # Adam's fused kernel on the CPU: 0.014 s a step against 0.111 for this 16 M-parameter head (docs/performance.md)
 task:
   loss:
     rotation: 100.0        # ~ 100 x angle^2 (rad^2): a 4-degree error weighs ~0.5, as a 45-degree translation error

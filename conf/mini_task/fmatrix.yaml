@@ -27,7 +27,7 @@ data:
     test_scenes: 128       # standard error ~0.35 deg for the rotation
     max_rotation_deg: 15   # f_sanity's: the default 8 moves a view by under one cell of a 7 x 7 map
 trainer:
-  max_steps: 200
-  val_check_interval: 200
+  max_steps: 100           # the study's budget (its 48 jobs in 45 min on 2 cores)
+  val_check_interval: 100
 test:
   ckpt: last

@@ -13,7 +13,8 @@ task:
     delta: 1.0
   monitor: val/shift_l2_px
 optim:
-  lr: 1.0e-3               # the demo's (a short budget)
+  lr: 1.0e-4               # in the paper's grid (6e-5, 1e-4); the demo's 1e-3 left both fixed backbones' heads above
+                           # the zero transform or near it (n=256, 100 steps: ViT 24.5 px, Lite0 16.5; at 1e-4 7.1, 13.0)
 encoder:
   inputs: both             # paper
   features: conv           # paper
@@ -27,8 +28,8 @@ data:
   val_pairs_per_image: 1
   test_pairs_per_image: 1  # 110 test pairs from the two test photos (coffee, chelsea)
 trainer:
-  max_steps: 200           # the demo's budget
-  val_check_interval: 200  # one validation, at the end
+  max_steps: 100           # the study's budget (its 48 jobs in 45 min on 2 cores)
+  val_check_interval: 100  # one validation, at the end
   limit_val_batches: 4
 test:
   ckpt: last

@@ -11,14 +11,21 @@ The maps are kept under ``{data.cache_dir}/maps/<stage>-<key>.npy``, one ``(N, 2
 (the maps of the two views of each pair; any ``D``, ``h``, ``w``: a CNN's 7 x 7 or a ViT's 16 x 16 grid), in
 ``model.maps_dtype`` (``float16`` by default: half the memory, the same metrics, docs/performance.md). The key
 (:func:`maps_identity`) is everything the maps depend on and nothing else: the sha256 of the backbone's weights
-as loaded, its config (name, input size, which layer), the storage dtype and the device type, and the data config
-without the keys that change nothing the backbone sees (:data:`NOT_SEEN`): so every seed, head, loss, learning
-rate and sweep job over the same backbone and pairs reads the maps the first one computed, and
-``python -m geo_transfer.data prepare experiment=<grid>`` computes them for a whole grid. They are written through
+as loaded, its config (name, input size, which layer), the storage dtype and the device type, and, for the
+training maps, the data config without the keys that change nothing the backbone sees (:data:`NOT_SEEN`); the
+validation and test maps are keyed by the bytes of their images instead (:func:`images_sha256`: the evaluation
+sets are small, and so every size and split of a grid, whose evaluation pairs are the same, reads the maps the
+first job computed; rendering a training set of thousands of pairs to hash it would cost much of what its stored
+maps save). So every seed, head, loss, learning rate and sweep job over the same backbone and pairs reads the
+maps the first one computed, and ``python -m geo_transfer.data prepare experiment=<grid>`` computes them for a
+whole grid. They are written through
 the image cache's writer and read through its reader (:func:`~geo_transfer.data.pairs.images.atomic_save_npy`,
 ``_load_cached``: atomic, checked on read; stored as the bytes of the maps), built under a
 :class:`~geo_transfer.data.pairs.build_lock.BuildLock` (a second job waits for the first and reads its maps), and
-memory-mapped: a run holds its maps once, in the page cache. Before stored maps are used, the backbone's maps
+memory-mapped: a run holds its maps once, in the page cache. ``model.maps_engine`` says what runs the backbone
+while the maps are computed: ``torch`` (the module itself) or ``onnxruntime`` (the same module exported to ONNX in
+memory and run by ONNX Runtime's CPU kernels: EfficientNet-Lite0's depthwise convolutions 3x faster on a CPU,
+a ViT-S/14 1.2x, maps within 4e-5 of the module's; it enters the key). Before stored maps are used, the backbone's maps
 of the first training, validation and test pair are computed again and compared with them: maps stored under a
 key that misses something the maps depend on are computed again, with a warning, never trained on.
 """
@@ -29,6 +36,7 @@ import hashlib
 import json
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +61,8 @@ ENCODE_BATCH = 16
 MAPS_FORMAT = 1
 #: ``model.maps_dtype``: how the maps are stored and held.
 MAPS_DTYPES = {"float16": np.float16, "float32": np.float32}
+#: ``model.maps_engine``: what runs the fixed backbone while its maps are computed.
+MAPS_ENGINES = ("torch", "onnxruntime")
 #: ``data`` keys that change nothing the backbone sees, for the items :func:`cache_problems` accepts (loader
 #: settings; the jitter, which an accepted run never applies; where the cache lies).
 NOT_SEEN = ("batch_size", "num_workers", "pin_memory", "augment_on", "jitter", "eval_jitter", "cache_dir")
@@ -143,8 +153,29 @@ def maps_identity(cfg, backbone: torch.nn.Module, device: str) -> dict[str, Any]
     if isinstance(data.get("correspondences"), dict):
         data["correspondences"] = {k: v for k, v in data["correspondences"].items() if k not in NOT_MATCHED}
     spec = {k: v for k, v in OmegaConf.to_container(cfg.backbone, resolve=True).items() if k not in NOT_MAPPED}
-    return {"format": MAPS_FORMAT, "dtype": maps_dtype(cfg), "device": device, "data": data,
-            "backbone": {**spec, "class": type(backbone).__name__, "weights_sha256": weights_sha256(backbone)}}
+    identity = {"format": MAPS_FORMAT, "dtype": maps_dtype(cfg), "device": device, "data": data,
+                "backbone": {**spec, "class": type(backbone).__name__, "weights_sha256": weights_sha256(backbone)}}
+    if maps_engine(cfg) != "torch":  # the module's own maps keep the keys they had before the option
+        identity["engine"] = maps_engine(cfg)
+    return identity
+
+
+def images_sha256(dataset: Dataset, workers: int = 0) -> str:
+    """sha256 of the images of every pair of ``dataset``, in order (dtype, shape and bytes of ``img1``, ``img2``):
+    what a fixed backbone's maps of the pairs are a function of, with the backbone."""
+    h = hashlib.sha256()
+    loader = DataLoader(dataset, batch_size=ENCODE_BATCH, num_workers=workers, collate_fn=_image_batch)
+    for x, _ in loader:
+        x = x.contiguous()
+        h.update(f"{x.dtype}|{tuple(x.shape)}".encode())
+        h.update(x.reshape(-1).view(torch.uint8).numpy())
+    return h.hexdigest()
+
+
+def eval_identity(identity: dict[str, Any], dataset: Dataset, workers: int = 0) -> dict[str, Any]:
+    """The key of a validation or test set's maps: ``identity`` (:func:`maps_identity`) with the data config
+    replaced by the sha256 of the set's images (module docstring)."""
+    return {**{k: v for k, v in identity.items() if k != "data"}, "images_sha256": images_sha256(dataset, workers)}
 
 
 def maps_key(identity: dict[str, Any]) -> str:
@@ -156,6 +187,66 @@ def maps_dtype(cfg) -> str:
     if name not in MAPS_DTYPES:
         raise ConfigError(f"model.maps_dtype={name!r}: expected one of {sorted(MAPS_DTYPES)}")
     return name
+
+
+def maps_engine(cfg) -> str:
+    name = str(cfg.get("model", {}).get("maps_engine", "torch"))
+    if name not in MAPS_ENGINES:
+        raise ConfigError(f"model.maps_engine={name!r}: expected one of {list(MAPS_ENGINES)}")
+    return name
+
+
+def _onnxruntime():
+    try:
+        import onnxruntime
+    except ImportError as e:
+        raise ConfigError("model.maps_engine=onnxruntime needs the package onnxruntime, which is not installed: "
+                          "pip install onnxruntime (make install does), or model.maps_engine=torch") from e
+    return onnxruntime
+
+
+class _MapOf(torch.nn.Module):
+    """The backbone's map alone (what ONNX exports)."""
+
+    def __init__(self, backbone: torch.nn.Module) -> None:
+        super().__init__()
+        self.backbone = backbone
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.backbone(x).map
+
+
+class OnnxRuntimeBackbone:
+    """A fixed backbone exported to ONNX (in memory, dynamic batch) and run by ONNX Runtime on the CPU; called
+    like the module, it returns what ``backbone(x).map`` would (``model.maps_engine=onnxruntime``).
+
+    Raises:
+        ConfigError: onnxruntime is not installed, or the model does not export.
+    """
+
+    def __init__(self, backbone: torch.nn.Module, side: int) -> None:
+        ort = _onnxruntime()
+        import io
+        import warnings
+
+        buf = io.BytesIO()
+        example = torch.zeros(2, 3, side, side)
+        try:
+            with warnings.catch_warnings(), torch.no_grad():
+                warnings.simplefilter("ignore")
+                torch.onnx.export(_MapOf(backbone).eval(), (example,), buf, input_names=["x"], output_names=["map"],
+                                  dynamic_axes={"x": {0: "batch"}, "map": {0: "batch"}}, opset_version=17,
+                                  dynamo=False)
+        except Exception as e:  # noqa: BLE001 - any exporter failure means: this backbone cannot use the engine
+            raise ConfigError(f"model.maps_engine=onnxruntime: {type(backbone).__name__} does not export to ONNX "
+                              f"({type(e).__name__}: {e}); model.maps_engine=torch") from e
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = torch.get_num_threads()
+        self.session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
+        self.family = backbone.family
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.from_numpy(self.session.run(None, {"x": x.float().contiguous().numpy()})[0])
 
 
 def without_images(dataset: Dataset, i: int) -> dict[str, Any]:
@@ -186,7 +277,11 @@ def _owned(obj: Any) -> Any:
 
 
 def encode(backbone, x: torch.Tensor, device: torch.device) -> torch.Tensor:
-    """``(B, 2, D, h, w)`` float32 maps of the ``2B`` images ``x`` (:func:`_image_batch`), as training gives them."""
+    """``(B, 2, D, h, w)`` float32 maps of the ``2B`` images ``x`` (:func:`_image_batch`), as training gives them
+    (``backbone``: the module, or an :class:`OnnxRuntimeBackbone` of it)."""
+    if isinstance(backbone, OnnxRuntimeBackbone):
+        a, b = backbone(x).chunk(2)
+        return torch.stack([a, b], dim=1)
     x = x.to(device)
     if backbone.family == "cnn":  # as Encoder.forward gives them to the backbone
         x = x.contiguous(memory_format=torch.channels_last)
@@ -223,8 +318,11 @@ def _read(path: Path, n: int, shape: tuple[int, ...], dtype: str) -> np.ndarray 
 
 
 def stage_maps(backbone, dataset, device: torch.device, dtype: str, path: Path | None, stage: str,
-               workers: int) -> tuple[PairMaps, bool]:
-    """:class:`PairMaps` of ``dataset`` read from ``path`` or computed (and stored there); ``True`` if read."""
+               workers: int, engine: Callable[[], Any] | None = None) -> tuple[PairMaps, bool]:
+    """:class:`PairMaps` of ``dataset`` read from ``path`` or computed (and stored there) by ``engine()`` (the
+    backbone itself by default; called only when maps are computed); ``True`` if read. Stored maps are checked
+    against the module's own maps."""
+    engine = engine or (lambda: backbone)
     what = f"the fixed backbone's maps of the {stage} pairs"
     x, _ = _image_batch([dataset[0]])
     probe = encode(backbone, x, device)[0].numpy().astype(MAPS_DTYPES[dtype])
@@ -247,11 +345,11 @@ def stage_maps(backbone, dataset, device: torch.device, dtype: str, path: Path |
     if path is not None and (maps := stored()) is not None:
         return read(maps)
     if path is None:
-        return PairMaps(dataset, *compute_maps(backbone, dataset, device, dtype, what, workers=workers)), False
+        return PairMaps(dataset, *compute_maps(engine(), dataset, device, dtype, what, workers=workers)), False
     with BuildLock(path.with_name(f".{path.name}.lock"), what=what + f" ({path})") as lock:
         if (maps := stored()) is not None:  # stored while this run waited
             return read(maps)
-        maps, items, side = compute_maps(backbone, dataset, device, dtype, what, lock, workers)
+        maps, items, side = compute_maps(engine(), dataset, device, dtype, what, lock, workers)
         atomic_save_npy(path, maps.view(np.uint8))
     del maps
     return PairMaps(dataset, _read(path, len(dataset), probe.shape, dtype), items, side), False
@@ -259,26 +357,43 @@ def stage_maps(backbone, dataset, device: torch.device, dtype: str, path: Path |
 
 def stored_maps(cfg, model, dm) -> tuple[dict[str, PairMaps], dict[str, Any]]:
     """:class:`PairMaps` of ``dm``'s training, validation and test sets, read or computed (module docstring), and
-    what was done (``key``, ``read``: the stages read, ``computed``, ``seconds``)."""
+    what was done (``key``: the training maps', ``keys``: each stage's, ``read``: the stages read, ``computed``,
+    ``seconds``)."""
     t0 = time.time()
     on_gpu = torch.cuda.is_available() and cfg.trainer.get("accelerator") in ("gpu", "cuda", "auto")
     device = torch.device("cuda" if on_gpu else "cpu")
     dtype = maps_dtype(cfg)
     backbone = model.backbone
-    key = maps_key(maps_identity(cfg, backbone, device.type))
+    identity = maps_identity(cfg, backbone, device.type)
     folder = Path(cfg.data.cache_dir) / "maps" if cfg.data.get("cache_dir") else None
     # Items are cheap beside the backbone (cropped from the image cache): one process makes them while the backbone
     # uses the other cores; a GPU needs more.
     workers = min(8, available_cpus() - 1) if on_gpu else min(1, available_cpus() - 1)
-    out, done = {}, {"key": key, "read": [], "computed": []}
+    out, done = {}, {"key": maps_key(identity), "keys": {}, "read": [], "computed": []}
+    if maps_engine(cfg) == "onnxruntime":  # refused before anything is computed
+        if device.type != "cpu":
+            raise ConfigError("model.maps_engine=onnxruntime runs the backbone on the CPU; this run's is on the "
+                              "GPU: model.maps_engine=torch")
+        _onnxruntime()
     was_training = backbone.training
     backbone.to(device).eval()
+    built: list[Any] = []
+
+    def engine() -> Any:  # built once, when the first maps are computed (exporting takes seconds)
+        if not built:
+            built.append(OnnxRuntimeBackbone(backbone, int(cfg.backbone.img_size))
+                         if maps_engine(cfg) == "onnxruntime" else backbone)
+        return built[0]
+
     try:
         with torch.no_grad():
             for stage, ds in (("train", dm.train_set), ("val", dm.val_set), ("test", dm.test_set)):
+                stage_workers = workers if len(ds) > 4 * ENCODE_BATCH else 0
+                key = done["key"] if stage == "train" or folder is None else \
+                    maps_key(eval_identity(identity, ds, stage_workers))
                 path = None if folder is None else folder / f"{stage}-{key}.npy"
-                out[stage], read = stage_maps(backbone, ds, device, dtype, path, stage,
-                                              workers if len(ds) > 4 * ENCODE_BATCH else 0)
+                out[stage], read = stage_maps(backbone, ds, device, dtype, path, stage, stage_workers, engine)
+                done["keys"][stage] = key
                 done["read" if read else "computed"].append(stage)
     finally:
         backbone.train(was_training)
@@ -302,6 +417,7 @@ def cache_maps(cfg, model, dm) -> None:
     dm.train_set, dm.val_set, dm.test_set = maps["train"], maps["val"], maps["test"]
     pairs = {stage: len(m) for stage, m in maps.items()}
     how = ", ".join(f"{what} {'+'.join(done[what])}" for what in ("read", "computed") if done[what])
-    where = f" ({Path(cfg.data.cache_dir) / 'maps'}, key {done['key']})" if cfg.data.get("cache_dir") else ""
+    keys = " ".join(f"{stage} {key}" for stage, key in done["keys"].items())
+    where = f" ({Path(cfg.data.cache_dir) / 'maps'}, keys {keys})" if cfg.data.get("cache_dir") else ""
     log.info("model.cache_maps: the fixed backbone's maps %s of %s pairs (%s) in %.1f s%s",
              tuple(maps["train"].maps.shape[2:]), pairs, how, done["seconds"], where)

@@ -205,6 +205,8 @@ SCHEMA: dict[str, Type] = {
     "model.compile": boolean(),
     "model.cache_maps": boolean(),
     "model.maps_dtype": choice("float16", "float32"),
+    "model.maps_engine": choice("torch", "onnxruntime"),
+    "pool_kernel_by_backbone": table(choice(*BACKBONES), POSITIVE),  # read by an experiment's encoder.pool_kernel
     "optim._target_": text(),
     "optim._partial_": boolean(),
     "optim.lr": LEARNING_RATE,

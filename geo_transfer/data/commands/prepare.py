@@ -95,7 +95,8 @@ def prepare_maps(jobs: Sequence[tuple[str, DictConfig]], dm) -> Counter:
         if not cfg.model.get("cache_maps"):
             continue
         spec = json.dumps([OmegaConf.to_container(cfg.backbone, resolve=True), cfg.get("finetune"), cfg.seed,
-                           OmegaConf.select(cfg, "model.maps_dtype")], sort_keys=True, default=str)
+                           OmegaConf.select(cfg, "model.maps_dtype"), OmegaConf.select(cfg, "model.maps_engine")],
+                          sort_keys=True, default=str)
         if spec in backbones:  # a seed matters only to a randomly initialized backbone; one build each is cheap
             continue
         backbones[spec] = name
