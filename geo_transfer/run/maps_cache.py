@@ -25,7 +25,7 @@ the image cache's writer and read through its reader (:func:`~geo_transfer.data.
 memory-mapped: a run holds its maps once, in the page cache. ``model.maps_engine`` says what runs the backbone
 while the maps are computed: ``torch`` (the module itself) or ``onnxruntime`` (the same module exported to ONNX in
 memory and run by ONNX Runtime's CPU kernels: EfficientNet-Lite0's depthwise convolutions 3x faster on a CPU,
-a ViT-S/14 1.2x, maps within 4e-5 of the module's; it enters the key). Before stored maps are used, the backbone's maps
+a ViT-S/14 1.1x, maps within 4e-5 of the module's; it enters the key). Before stored maps are used, the backbone's maps
 of the first training, validation and test pair are computed again and compared with them: maps stored under a
 key that misses something the maps depend on are computed again, with a warning, never trained on.
 """
