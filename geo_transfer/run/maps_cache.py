@@ -32,6 +32,7 @@ key that misses something the maps depend on are computed again, with a warning,
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -243,7 +244,6 @@ class OnnxRuntimeBackbone:
         options = ort.SessionOptions()
         options.intra_op_num_threads = torch.get_num_threads()
         self.session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
-        self.family = backbone.family
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         return torch.from_numpy(self.session.run(None, {"x": x.float().contiguous().numpy()})[0])
@@ -377,13 +377,9 @@ def stored_maps(cfg, model, dm) -> tuple[dict[str, PairMaps], dict[str, Any]]:
         _onnxruntime()
     was_training = backbone.training
     backbone.to(device).eval()
-    built: list[Any] = []
-
-    def engine() -> Any:  # built once, when the first maps are computed (exporting takes seconds)
-        if not built:
-            built.append(OnnxRuntimeBackbone(backbone, int(cfg.backbone.img_size))
-                         if maps_engine(cfg) == "onnxruntime" else backbone)
-        return built[0]
+    # built once, when the first maps are computed (exporting takes seconds)
+    engine = functools.cache(lambda: OnnxRuntimeBackbone(backbone, int(cfg.backbone.img_size))
+                             if maps_engine(cfg) == "onnxruntime" else backbone)
 
     try:
         with torch.no_grad():
