@@ -282,8 +282,10 @@ def bench_loader_paths(batch_size: int, n_batches: int, device: torch.device,
         for case, make in cases.items():
             rates, epoch_s = {}, {}
             for path, n in (("worker", n_batches), ("device", 4 * n_batches)):  # the fast path: more batches
-                rates[path] = loader_pairs_per_s(make(batch_size, workers, augment_on=path), n)
-                epoch_s[path] = one_batch_epoch_s(make(batch_size, workers, augment_on=path, n=batch_size))
+                dm = make(batch_size, workers, augment_on=path)
+                rates[path] = loader_pairs_per_s(dm, n)
+                one = min(batch_size, len(dm.train_set))  # a one-batch epoch (the KITTI slice has 21 pairs)
+                epoch_s[path] = one_batch_epoch_s(make(batch_size, workers, augment_on=path, n=one))
             raw = [move(b, device) for b in batches(make(batch_size, 0, augment_on="device"), max(2, n_batches // 2))]
             render = render_pairs_per_s(raw, device)
             rec = dict(case=case, batch=batch_size, workers=workers, worker_pairs_per_s=rates["worker"],
@@ -316,7 +318,7 @@ def render_pairs_per_s(raw: list[dict], device: torch.device) -> float:
     for b in raw:
         apply_device_augment(dict(b))
     sync(device)
-    return sum(len(b["crop_xy"]) for b in raw) / (time.perf_counter() - t)
+    return sum(len(b["meta"]) for b in raw) / (time.perf_counter() - t)
 
 
 def matmul_flops_per_s(device: torch.device, reps: int = 10) -> tuple[float, str]:

@@ -8,7 +8,14 @@ import torch
 
 from geo_transfer.data.kitti.kitti_datamodule import KittiDataModule
 from geo_transfer.data.pairs.base import collate_pairs
-from geo_transfer.data.pairs.device_augment import apply_device_augment, gaussian_kernels
+from geo_transfer.data.pairs.device_augment import (
+    DEVICE_AUGMENT_KEY,
+    LAYOUT_KEY,
+    PACKED_KEY,
+    ViewsFile,
+    apply_device_augment,
+    gaussian_kernels,
+)
 from geo_transfer.data.pairs.fmatrix_dataset import FundamentalPairDataset
 from geo_transfer.data.pairs.images import Jitter, resize, to_uint8
 from geo_transfer.data.pairs.rigid_pairs import RigidPairDataset
@@ -90,16 +97,22 @@ def test_gaussian_kernels_match_opencv():
             np.testing.assert_allclose(k.numpy(), ref, atol=1e-7)
 
 
-def assert_loaders_match(w, d, epochs: int = 2, *, warped: bool, exact=()) -> None:
+def assert_loaders_match(w, d, epochs: int = 2, *, warped: bool, exact=(), sent=None) -> None:
     """The training loaders of two set-up data modules (per item ``w``, device ``d``), epoch by epoch: the device
-    path renders what the per-item path loads, through the data module's own batch hook."""
+    path renders what the per-item path loads, through the data module's own batch hook. ``sent``: the tensors a
+    device batch carries (packed in one), when the test says which."""
     n = 0
     for epoch in range(epochs):
         lw, ld = w.train_dataloader(), d.train_dataloader()
         lw.sampler.set_epoch(epoch)
         ld.sampler.set_epoch(epoch)
         for bw, bd in zip(lw, ld, strict=True):
-            assert "img1" not in bd and "crop_xy" in bd  # the worker only reads the sources
+            # the worker only reads the sources, and sends every tensor of the batch in one piece
+            assert set(bd) == {"meta", DEVICE_AUGMENT_KEY, PACKED_KEY, LAYOUT_KEY}, set(bd)
+            keys = {k for k, *_ in bd[LAYOUT_KEY]}
+            assert "crop_xy" in keys and "img1" not in keys
+            if sent is not None:
+                assert keys == sent, keys
             bd = d.on_after_batch_transfer(bd, 0)
             assert_same_batches(bd, bw, warped=warped, exact=exact)
             n += 1
@@ -132,7 +145,15 @@ def test_planar_fmatrix_loader_batches_match_on_both_paths(tmp_path):
     """F pairs of the planar scenes (no jitter there): the same crops to the level, the same F, points, cameras."""
     w, d = planar_dm("worker", tmp_path), planar_dm("device", tmp_path)
     assert d.val_set.augment_on == "device" and "img1" in d.val_set[0]  # evaluation items: rendered in the worker
-    assert_loaders_match(w, d, warped=False, exact=("img1", "img2"))
+    # views in the image cache: the batch names their rows, and the renderer reads the crops from the file
+    assert d.train_set.device_augment.views is not None
+    geometry = {"F", "pts1", "pts2", "pts_mask", "K1", "K2", "R", "t"}
+    assert_loaders_match(w, d, warped=False, exact=("img1", "img2"), sent={"views", "crop_xy", "jitter", *geometry})
+    # views in memory (no cache folder): the crop windows travel instead, and render the same crops
+    w, d = planar_dm("worker"), planar_dm("device")
+    assert d.train_set.device_augment.views is None
+    assert_loaders_match(w, d, warped=False, exact=("img1", "img2"), sent={"src1", "src2", "crop_xy", "jitter",
+                                                                            *geometry})
 
 
 @pytest.mark.parametrize("jitter", [Jitter(), Jitter(0.2, 0.2, 0.5, (0.1, 1.5), None)], ids=["authors", "sized-blur"])
@@ -224,3 +245,55 @@ def test_fmatrix_device_path_trains_on_two_ddp_ranks(tmp_path):
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["test"]["sed"] > 0
     assert (run / "train_ddp_process_1.log").is_file()  # the second rank trained too
+
+
+def test_a_worker_sends_a_device_batch_in_one_shared_piece_that_renders_as_in_process(tmp_path):
+    """Through a loader worker: the batch's tensors travel as one flat tensor in shared memory, and unpacked and
+    rendered in this process (the views read from the image cache here) they are the in-process loader's."""
+    d0 = planar_dm("device", tmp_path)
+    d1 = planar_dm("device", tmp_path)
+    d1.num_workers = 1
+    b0, b1 = next(iter(d0.train_dataloader())), next(iter(d1.train_dataloader()))
+    assert b1[PACKED_KEY].is_shared() and b1[PACKED_KEY].dtype == torch.uint8
+    assert [k for k, *_ in b1[LAYOUT_KEY]] == [k for k, *_ in b0[LAYOUT_KEY]]
+    r0, r1 = apply_device_augment(b0), apply_device_augment(b1)
+    assert set(r0) == set(r1) and r1["img1"].shape == (4, 3, 224, 224)
+    for k, v in r0.items():
+        if torch.is_tensor(v):
+            assert v.dtype == r1[k].dtype and torch.equal(v, r1[k]), k
+    assert r1["pts_mask"].dtype == torch.bool and r1["F"].dtype == torch.float32
+
+
+def test_pack_and_unpack_give_back_every_tensor_exactly():
+    from geo_transfer.data.pairs.device_augment import pack_tensors, unpack_tensors
+
+    batch = {"a": torch.arange(5, dtype=torch.int64), "m": torch.tensor([True, False, True]),
+             "x": torch.randn(2, 3, dtype=torch.float32), "h": torch.randn(3, dtype=torch.float64),
+             "u": torch.arange(7, dtype=torch.uint8).view(7, 1), "meta": [{"i": 0}]}
+    want = {k: v.clone() if torch.is_tensor(v) else v for k, v in batch.items()}
+    packed = pack_tensors(dict(batch))
+    assert set(packed) == {"meta", PACKED_KEY, LAYOUT_KEY} and packed[PACKED_KEY].dim() == 1
+    out = unpack_tensors(packed)
+    assert set(out) == set(want) and out["meta"] == want["meta"]
+    for k, v in want.items():
+        if torch.is_tensor(v):
+            assert out[k].dtype == v.dtype and out[k].shape == v.shape and torch.equal(out[k], v), k
+
+
+def test_a_views_file_is_only_a_whole_memory_mapped_file_and_refuses_a_changed_one(tmp_path):
+    views = np.random.default_rng(0).integers(0, 255, (3, 8, 8, 3), dtype=np.uint8)
+    path = tmp_path / "views.npy"
+    np.save(path, views)
+    mapped = np.load(path, mmap_mode="r")
+    vf = ViewsFile.of(mapped)
+    assert vf is not None and ViewsFile.of(views) is None and ViewsFile.of(mapped[1:]) is None
+    a, b = vf.windows(torch.tensor([[2, 0]]), torch.tensor([[3, 1]]), 4)
+    assert torch.equal(a[0], torch.from_numpy(views[2, 1:5, 3:7])) and torch.equal(b[0], torch.from_numpy(views[0, 1:5, 3:7]))
+    import pickle
+
+    assert len(pickle.dumps(vf)) < 1000  # as a loader worker sends it with every batch: the path, never the array
+    moved = pickle.loads(pickle.dumps(vf))
+    np.save(path, views[::-1].copy())  # replaced after the data set was built
+    ViewsFile._open.clear()  # as in a process that maps it for the first time now
+    with pytest.raises(RuntimeError, match="views.npy changed after its data set was built"):
+        moved.rows()

@@ -151,6 +151,5 @@ def map_points(A: np.ndarray, pts: np.ndarray | Sequence) -> np.ndarray:
 
 def points_in_crop(pts1: np.ndarray, pts2: np.ndarray, crop_size: int) -> np.ndarray:
     """``(N,)`` bool: both points inside a ``crop_size`` image (pixel centres span [-0.5, crop_size - 0.5])."""
-    lo, hi = -0.5, crop_size - 0.5
-    inside = lambda p: ((p >= lo) & (p <= hi)).all(axis=-1)  # noqa: E731
-    return inside(pts1) & inside(pts2)
+    both = np.concatenate([pts1, pts2], axis=-1)  # (N, 4): one pass over both views' coordinates
+    return ((both >= -0.5) & (both <= crop_size - 0.5)).all(axis=-1)

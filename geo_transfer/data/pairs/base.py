@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, default_collate
 
-from geo_transfer.data.pairs.device_augment import DEVICE_AUGMENT_KEY, apply_device_augment
+from geo_transfer.data.pairs.device_augment import DEVICE_AUGMENT_KEY, apply_device_augment, pack_tensors
 from geo_transfer.data.pairs.subsets import Window, subset_windows
 from geo_transfer.errors import ConfigError
 
@@ -219,7 +219,11 @@ def collate_pairs(items: list[dict[str, Any]]) -> dict[str, Any]:
     ragged = {k for k in ("pts1", "pts2") if k in items[0]}
     passed = {"meta", DEVICE_AUGMENT_KEY}  # not collated: per-item records, and the renderer of the batch
     dense = [{k: v for k, v in it.items() if k not in ragged and k not in passed} for it in items]
-    batch = default_collate(dense)
+    if DEVICE_AUGMENT_KEY in items[0]:  # packed below: stacked here in plain memory, not a shared segment a key
+        batch = {k: torch.stack([d[k] for d in dense]) if torch.is_tensor(v) else default_collate([d[k] for d in dense])
+                 for k, v in dense[0].items()}
+    else:
+        batch = default_collate(dense)
     if ragged:
         n_max = max(1, max(len(it["pts1"]) for it in items))
         mask = torch.zeros(len(items), n_max, dtype=torch.bool)
@@ -234,6 +238,7 @@ def collate_pairs(items: list[dict[str, Any]]) -> dict[str, Any]:
     batch["meta"] = meta
     if DEVICE_AUGMENT_KEY in items[0]:  # rendered on the training device (data.augment_on=device)
         batch[DEVICE_AUGMENT_KEY] = items[0][DEVICE_AUGMENT_KEY]
+        pack_tensors(batch)  # its tensors in one piece: rendering (apply_device_augment) unpacks them
     return batch
 
 

@@ -21,6 +21,9 @@ the rigid (angle, shift), and for the F task the crop's F, points and cameras.
 
 from __future__ import annotations
 
+import math
+import mmap
+import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -125,8 +128,13 @@ def jitter_params(jitter, rng: np.random.Generator) -> Tensor:
     """``(2, 3)`` float32 (contrast, brightness, blur sigma) of the two images of a pair, drawn from ``rng`` in
     the order the per-item path draws them (image 1, then image 2); no draw and the identity when ``jitter``
     (a :class:`geo_transfer.data.pairs.images.Jitter`) is ``None``."""
-    params = [jitter.draw(rng) for _ in range(2)] if jitter is not None else [(1.0, 1.0, 0.0)] * 2
-    return torch.tensor(np.array(params, dtype=np.float64), dtype=torch.float32)
+    if jitter is None:
+        return _NO_JITTER.clone()
+    params = [jitter.draw(rng) for _ in range(2)]
+    return torch.from_numpy(np.array(params, dtype=np.float64).astype(np.float32))
+
+
+_NO_JITTER = torch.tensor([(1.0, 1.0, 0.0)] * 2, dtype=torch.float32)  # jitter_params without a jitter
 
 
 class DeviceAugment:
@@ -205,25 +213,141 @@ class RigidDeviceAugment(DeviceAugment):
         return img1, img2.round()  # the per-item path's warp writes uint8
 
 
+class ViewsFile:
+    """The views of an F dataset as a file: its ``(M, S, S, 3)`` uint8 rows memory-mapped from the image cache's
+    ``.npy`` file, named by path, offset, shape and the file's stamp. A renderer holding one is pickled with every
+    batch; the array never is: each process (the main one, each DDP rank) maps the file itself, once.
+
+    :meth:`of` gives one only for an array that is a whole memory-mapped file (as the image cache's reader returns
+    it), ``None`` for anything else (an array in memory, a view of part of a file): such a dataset sends its crop
+    windows instead.
+    """
+
+    _open: dict[tuple, np.ndarray] = {}  # per process: (path, offset, shape, stamp) -> the mapped rows
+
+    def __init__(self, path: str, offset: int, shape: tuple[int, ...], stamp: tuple[int, int, int]) -> None:
+        self.path, self.offset, self.shape, self.stamp = path, int(offset), tuple(shape), tuple(stamp)
+
+    @classmethod
+    def of(cls, images: np.ndarray) -> ViewsFile | None:
+        if not (isinstance(images, np.memmap) and images.filename and isinstance(images.base, mmap.mmap)):
+            return None  # not a file, or a view of part of one (whose offset numpy does not track)
+        if images.dtype != np.uint8 or not images.flags.c_contiguous:
+            return None
+        return cls(str(images.filename), images.offset, images.shape, _stamp(images.filename))
+
+    def rows(self) -> np.ndarray:
+        """The mapped ``(M, S, S, 3)`` rows, in this process.
+
+        Raises:
+            RuntimeError: the file is not the one the dataset was built on (replaced or changed since).
+        """
+        key = (self.path, self.offset, self.shape, self.stamp)
+        rows = self._open.get(key)
+        if rows is None:
+            now = _stamp(self.path) if os.path.exists(self.path) else None
+            if now != self.stamp:
+                raise RuntimeError(f"the views file {self.path} changed after its data set was built (stamp {now}, "
+                                   f"expected {self.stamp}): its crops would not be the items' crops; rerun the job")
+            rows = self._open[key] = np.memmap(self.path, np.uint8, "r", self.offset, self.shape)
+        return rows
+
+    def windows(self, views: Tensor, crop_xy: Tensor, size: int) -> tuple[Tensor, Tensor]:
+        """``(B, size, size, 3)`` uint8 crop windows of each item's two views: rows ``views`` ``(B, 2)`` at the
+        top-left corners ``crop_xy`` ``(B, 2)`` ``(x0, y0)``; on ``crop_xy``'s device."""
+        rows, idx, xy = self.rows(), views.cpu().numpy(), crop_xy.cpu().numpy()
+        out = np.empty((2, len(idx), size, size, 3), np.uint8)
+        for b, ((i1, i2), (x0, y0)) in enumerate(zip(idx, xy, strict=True)):
+            out[0, b] = rows[i1, y0 : y0 + size, x0 : x0 + size]
+            out[1, b] = rows[i2, y0 : y0 + size, x0 : x0 + size]
+        out = torch.from_numpy(out).to(crop_xy.device)
+        return out[0], out[1]
+
+
+def _stamp(path: str) -> tuple[int, int, int]:
+    st = os.stat(path)
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
 class FundamentalDeviceAugment(DeviceAugment):
     """Render a batch of F training pairs (:class:`geo_transfer.data.pairs.fmatrix_dataset.FundamentalPairDataset`):
     the same crop window in both views, then each view's jitter; the F, points and cameras of the crop come
     from the worker unchanged.
 
-    Input batch, beyond :class:`DeviceAugment`'s: ``src1``, ``src2`` ``(B, S, S, 3)`` uint8, the two views at
-    ``image_size`` (one ``S`` for every item of a dataset: its views are rows of one image array), or, as the
-    dataset sends them, just their crop windows (``S`` = crop, ``crop_xy`` zero: fewer bytes through the loader).
+    Input batch, beyond :class:`DeviceAugment`'s, one of:
+
+    - ``views`` ``(B, 2)`` int64, the rows of the two views in the dataset's views file (``views``, a
+      :class:`ViewsFile`), and ``crop_xy`` the crop's corner in them: the windows are read here, where the batch is
+      rendered, so no pixel travels through the loader (what a dataset on the image cache sends);
+    - ``src1``, ``src2`` ``(B, S, S, 3)`` uint8, the two views at ``image_size`` (one ``S`` for every item of a
+      dataset: its views are rows of one image array), or just their crop windows (``S`` = crop, ``crop_xy``
+      zero; what a dataset on views in memory sends).
     """
+
+    def __init__(self, crop_size: int, mean: Sequence[float], std: Sequence[float], blur_kernel: int | None,
+                 jitter: bool, views: ViewsFile | None = None) -> None:
+        super().__init__(crop_size, mean, std, blur_kernel, jitter)
+        self.views = views
 
     def geometry(self, batch: dict) -> tuple[Tensor, Tensor]:
         crop_xy, c = batch.pop("crop_xy"), self.crop_size
+        if "views" in batch:
+            if self.views is None:
+                raise ValueError("an F batch of view rows ('views') needs the renderer's views file; it has none")
+            # the windows are the crops: exactly crop() of the whole views at crop_xy
+            return tuple(w.permute(0, 3, 1, 2).float() for w in self.views.windows(batch.pop("views"), crop_xy, c))
         return crop(batch.pop("src1"), crop_xy, c), crop(batch.pop("src2"), crop_xy, c)
+
+
+#: A device batch's tensors as one flat ``uint8`` tensor (:func:`pack_tensors`), and where each lies in it.
+PACKED_KEY, LAYOUT_KEY = "packed", "packed_layout"
+
+
+def pack_tensors(batch: dict) -> dict:
+    """``batch`` with its tensors moved into one flat ``uint8`` tensor (``PACKED_KEY``) and their keys, dtypes, shapes
+    and byte offsets (``LAYOUT_KEY``); :func:`unpack_tensors` gives them back, as views of it.
+
+    A loader worker sends every tensor of a batch as a shared-memory segment of its own, and each costs both
+    processes a file-descriptor exchange (about 0.75 ms a tensor for a batch of 32 on these CPUs): one segment
+    instead of a dozen made the F device batches' loader 1.4x faster; one copy to the GPU instead of a dozen, too.
+    In a worker the flat tensor is made in shared memory, as ``default_collate`` makes its batches.
+    """
+    from torch.utils.data import get_worker_info
+
+    layout, size = [], 0
+    for k, v in batch.items():
+        if torch.is_tensor(v):
+            size = -(-size // 8) * 8  # every piece 8-byte aligned, so it views as its dtype
+            layout.append((k, v.dtype, tuple(v.shape), size))
+            size += v.numel() * v.element_size()
+    flat = torch.empty(0, dtype=torch.uint8)
+    if get_worker_info() is not None:
+        flat = flat.new(flat._typed_storage()._new_shared(size))
+    else:
+        flat = torch.empty(size, dtype=torch.uint8)
+    for k, dtype, shape, at in layout:
+        v = batch.pop(k)
+        flat[at : at + v.numel() * v.element_size()].view(dtype).view(shape).copy_(v)
+    batch[PACKED_KEY], batch[LAYOUT_KEY] = flat, layout
+    return batch
+
+
+def unpack_tensors(batch: dict) -> dict:
+    """:func:`pack_tensors` undone, on whatever device the flat tensor now lies; a batch without one is returned
+    as it is."""
+    if PACKED_KEY not in batch:
+        return batch
+    flat = batch.pop(PACKED_KEY)
+    for k, dtype, shape, at in batch.pop(LAYOUT_KEY):
+        n = math.prod(shape) * torch.empty(0, dtype=dtype).element_size()
+        batch[k] = flat[at : at + n].view(dtype).view(shape)
+    return batch
 
 
 def apply_device_augment(batch):
     """Render the batch if its items were left to the device (a no-op for any other batch)."""
     if isinstance(batch, dict) and BATCH_KEY in batch:
-        return batch.pop(BATCH_KEY)(batch)
+        return batch.pop(BATCH_KEY)(unpack_tensors(batch))
     return batch
 
 

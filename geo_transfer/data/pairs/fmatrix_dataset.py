@@ -35,6 +35,7 @@ from geo_transfer.data.pairs.correspondences import Points
 from geo_transfer.data.pairs.device_augment import (
     BATCH_KEY,
     FundamentalDeviceAugment,
+    ViewsFile,
     check_augment_on,
     jitter_params,
     source_tensor,
@@ -127,8 +128,11 @@ class FundamentalPairDataset(Dataset):
         eval_redraw: ``all``: an evaluation item's jitter is drawn again for each crop seed (each test pass), as
             its crop is (the authors'); ``crop``: it stays the item's own (``data.eval_redraw``).
         augment_on: ``worker`` crops and jitters each training item here; ``device`` returns instead of
-            ``img1``/``img2`` the crop windows of the two uint8 views ``src1``, ``src2`` ``(crop, crop, 3)``,
-            ``crop_xy`` ``(2,)`` (zero: the origin of the crop in those windows; ``meta`` has the crop's) and the
+            ``img1``/``img2`` the rows of the two views ``views`` ``(2,)`` and the crop's corner ``crop_xy``
+            ``(2,)`` when ``images`` is a memory-mapped file (the image cache's; the renderer reads the windows
+            from it, :class:`~geo_transfer.data.pairs.device_augment.ViewsFile`), else the crop windows of the
+            two uint8 views ``src1``, ``src2`` ``(crop, crop, 3)`` and ``crop_xy`` zero (the origin of the crop in
+            those windows; ``meta`` has the crop's), and the
             jitter draws ``jitter`` ``(2, 3)``, drawn in the same order, rendered batched on the training device
             by :class:`geo_transfer.data.pairs.device_augment.FundamentalDeviceAugment` (every other key, the geometry,
             is computed here on both paths; evaluation items are always rendered here).
@@ -162,8 +166,10 @@ class FundamentalPairDataset(Dataset):
         self.train, self.random_crop, self.crop_size = train, random_crop, crop_size
         self.mean, self.std, self.eval_seed = tuple(mean), tuple(std), eval_seed
         self.jitter, self.eval_jitter = jitter, eval_jitter
+        views = ViewsFile.of(images) if self.augment_on == "device" else None
         self.device_augment = FundamentalDeviceAugment(crop_size, self.mean, self.std,
-                                                       jitter.blur_kernel if jitter else None, jitter is not None)
+                                                       jitter.blur_kernel if jitter else None, jitter is not None,
+                                                       views)
         crop_origin(self.size, crop_size, None)  # rejects crop_size > image_size now rather than in a worker
         self.crop_seed = crop_seed  # evaluation: None = centre crops; a seed = seeded random crops
         self.eval_redraw = eval_redraw  # all: an evaluation item's jitter drawn again for each crop seed (test pass)
@@ -197,12 +203,17 @@ class FundamentalPairDataset(Dataset):
             pixels = {}
         elif self.train and self.augment_on == "device":
             # The same draws, in the same order, as the rendering below: both paths see one set of parameters.
-            # Only the crop windows travel to the main process (a loader worker's rate is bound by the bytes it
-            # sends): the renderer crops them at (0, 0), which is the identity.
-            pixels = {"src1": source_tensor(self.images[rec.index1][window]),
-                      "src2": source_tensor(self.images[rec.index2][window]),
-                      "crop_xy": torch.zeros(2, dtype=torch.int64), "jitter": jitter_params(self.jitter, rng),
-                      BATCH_KEY: self.device_augment}
+            # Views in a file travel as their rows and the crop's corner, and the renderer reads the windows
+            # where the batch lands (a loader worker's rate was bound by the 301 KB of pixels a pair it sent);
+            # views in memory as their crop windows, which the renderer crops at (0, 0), the identity.
+            if self.device_augment.views is not None:
+                pixels = {"views": torch.from_numpy(np.array([rec.index1, rec.index2], dtype=np.int64)),
+                          "crop_xy": torch.from_numpy(np.array([x0, y0], dtype=np.int64))}
+            else:
+                pixels = {"src1": source_tensor(self.images[rec.index1][window]),
+                          "src2": source_tensor(self.images[rec.index2][window]),
+                          "crop_xy": torch.zeros(2, dtype=torch.int64)}
+            pixels.update({"jitter": jitter_params(self.jitter, rng), BATCH_KEY: self.device_augment})
         else:
             img1, img2 = np.asarray(self.images[rec.index1][window]), np.asarray(self.images[rec.index2][window])
             if jittered:
