@@ -16,11 +16,17 @@ test pools scaled by the same factor; a fresh cache folder):
       an empty cache folder, seed 0 then seed 1 (the second reads the first's maps), each under
       ``/usr/bin/time -v``; with ``--before REV`` first the same seed-0 run of the tree at git revision ``REV``
       (checked out into a temporary worktree, on its own empty cache folder), so that before and now are timed
-      in one run.
+      in one run;
+  (4) with ``--floor``, the least a first f_sanity run can take on this machine whatever its loop: its 1,000
+      training steps at the time of one step on stored maps (the module's loss, backward and fused Adam, no
+      Lightning), plus the backbone's forward over its 4,384 pairs and the drawing and rendering of its scenes at
+      the rates of (1)'s "now" column (all three are compute on the same two cores: none of them overlaps another
+      for free); with ``--before`` too, the largest speed-up over the tree before that this floor allows.
 
     python benchmarks/maps_stage.py [--scenes 256]
     python benchmarks/maps_stage.py --scenes 0 --f-sanity --cache /tmp/f_sanity_cache   # (3) alone, ~15 min
     python benchmarks/maps_stage.py --scenes 0 --f-sanity --before 508c4ff --cache /tmp/fsc   # and the tree before
+    python benchmarks/maps_stage.py --floor          # (1), (2) and (4)
 
 Every ratio is measured within this one run, so machine load affects both sides alike.
 """
@@ -83,13 +89,15 @@ class Clock:
         return timed
 
 
-def breakdown(scenes: int, parallel: bool, dtype: str, workers: int) -> tuple[dict[str, float], int]:
-    """Seconds of each step of setup plus maps stage on a fresh cache; and the number of pairs."""
+def breakdown(scenes: int, parallel: bool, dtype: str, workers: int, engine: str) -> tuple[dict[str, float], int]:
+    """Seconds of each step of setup plus maps stage on a fresh cache, the backbone run by ``engine``
+    (``model.maps_engine``); and the number of pairs."""
     clock = Clock()
     with tempfile.TemporaryDirectory() as tmp:
         cfg = f_sanity_config(scenes, Path(tmp))
         with open_dict(cfg):
             cfg.model.maps_dtype = "float32" if dtype == "float32-list" else dtype
+            cfg.model.maps_engine = engine
         model = build_module(cfg)
         original = planar_scenes.parallel_workers
         planar_scenes.parallel_workers = original if parallel else (lambda n: 0)
@@ -107,6 +115,10 @@ def breakdown(scenes: int, parallel: bool, dtype: str, workers: int) -> tuple[di
         # The maps stage, each step timed on its own (the loader's items are made before the backbone runs).
         backbone = model.backbone.eval()
         encode = maps_cache.encode
+        t = time.perf_counter()
+        runner = maps_cache.OnnxRuntimeBackbone(backbone, int(cfg.backbone.img_size)) if engine == "onnxruntime" \
+            else backbone
+        clock.s["(engine export, once a run)"] = time.perf_counter() - t  # not per pair: never extrapolated
         with torch.no_grad():
             for ds in (dm.train_set, dm.val_set, dm.test_set):
                 loader = torch.utils.data.DataLoader(ds, batch_size=maps_cache.ENCODE_BATCH, num_workers=workers,
@@ -117,7 +129,7 @@ def breakdown(scenes: int, parallel: bool, dtype: str, workers: int) -> tuple[di
                 out = None
                 for x, _ in batches:
                     t = time.perf_counter()
-                    m = encode(backbone, x, torch.device("cpu"))
+                    m = encode(runner, x, torch.device("cpu"))
                     clock.s["backbone"] = clock.s.get("backbone", 0) + time.perf_counter() - t
                     t = time.perf_counter()
                     if dtype == "float32-list":  # as before: a list of batches, then one torch.cat
@@ -164,9 +176,60 @@ def print_breakdown(rows: dict[str, tuple[dict[str, float], int]]) -> None:
     for name in names:
         s, pairs = rows[name]
         total = sum(s.get(k, 0.0) for k in steps)
+        once = s.get("(engine export, once a run)")
+        if once is not None:
+            print(f"  {name:<22} + the engine's export, once a run: {once:.1f} s")
         print(f"  {name:<22} setup + maps {total / pairs * n:7.0f} s; a second run's read "
               f"{s['(stored_maps, reading)'] / pairs * n:6.1f} s (+ drawing the scenes again "
               f"{s['draw scenes'] / pairs * n:5.0f} s)")
+
+
+def step_seconds(steps: int) -> float:
+    """Seconds of one ``experiment=f_sanity`` training step on stored maps without Lightning: the module's own
+    loss (``predict_and_loss``: the correlation, the two convolutions, the head, the F and pose terms), its
+    backward pass and its optimizer (fused Adam), at the experiment's batch, on real maps of 64 planar scenes;
+    the best of ``steps`` steps after two warm-up steps."""
+    from torch.utils.data import DataLoader
+
+    from geo_transfer.data.pairs.base import collate_pairs
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = f_sanity_config(2 * int(f_sanity_config(64, Path(tmp)).data.batch_size), Path(tmp))
+        model = build_module(cfg)
+        dm = instantiate(cfg.data)
+        dm.setup("fit")
+        maps, _ = maps_cache.stored_maps(cfg, model, dm)
+        batches = list(DataLoader(maps["train"], batch_size=int(cfg.data.batch_size), collate_fn=collate_pairs))
+        opt = model.configure_optimizers()
+        model.train()
+        times = []
+        for k in range(steps + 2):
+            t = time.perf_counter()
+            _, losses = model.predict_and_loss(batches[k % len(batches)])
+            opt.zero_grad()
+            losses["loss"].backward()
+            opt.step()
+            times.append(time.perf_counter() - t)
+        return min(times[2:])
+
+
+def print_floor(rows: dict[str, tuple[dict[str, float], int]] | None, step_s: float, steps: int) -> float | None:
+    """(4): the least a first ``experiment=f_sanity`` run can take on this machine, whatever its loop: its training
+    steps at the measured step time, plus (with the breakdown) the backbone's forward over every pair and the
+    scenes' drawing and rendering at the rates of the "now" column. Returns it in seconds (``None`` without rows)."""
+    print(f"(4) one f_sanity training step on stored maps (no Lightning, best of the timed): {step_s:.3f} s; "
+          f"its {steps} steps {step_s * steps:.0f} s", flush=True)
+    if not rows:
+        return None
+    s, pairs = rows[list(rows)[-1]]
+    n = sum(F_SANITY_PAIRS.values())
+    parts = {"training steps": step_s * steps,
+             "the backbone's forward": s["backbone"] / pairs * n + s.get("(engine export, once a run)", 0.0),
+             "drawing and rendering the scenes": (s["draw scenes"] + s["render views"]) / pairs * n}
+    floor = sum(parts.values())
+    print("    floor of a first run: " + " + ".join(f"{k} {v:.0f} s" for k, v in parts.items()) + f" = {floor:.0f} s",
+          flush=True)
+    return floor
 
 
 def timed_run(args: list[str], env: dict[str, str], log: Path, root: Path = ROOT) -> dict[str, float]:
@@ -191,7 +254,7 @@ def test_line(log: Path) -> str:
     return "test rot. / transl. / SED " + " / ".join(c.group(1) if c else "?" for c in cells)
 
 
-def f_sanity_before(rev: str, cache: Path) -> None:
+def f_sanity_before(rev: str, cache: Path) -> float:
     """f_sanity seed 0 of the tree at ``rev`` on its own empty cache folder, ``cache / "before"``."""
     tree = cache / "before-tree"
     subprocess.check_call(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
@@ -203,6 +266,7 @@ def f_sanity_before(rev: str, cache: Path) -> None:
                       cache / "before-run0.log", root=tree)
         print(f"f_sanity seed=0 at {rev}: rc {r['rc']}, {r['wall_s']:.0f} s, peak RSS {r['peak_rss_gb']:.2f} GB; "
               f"{r['maps']}; {test_line(cache / 'before-run0.log')}", flush=True)
+        return r["wall_s"]
     finally:
         subprocess.call(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)])
 
@@ -224,18 +288,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--f-sanity", action="store_true", help="(3): two real f_sanity runs")
     ap.add_argument("--cache", type=Path, help="(3): an empty cache folder for the two runs")
     ap.add_argument("--before", metavar="REV", help="(3): first a seed-0 run of the tree at this git revision")
+    ap.add_argument("--floor", action="store_true", help="(4): the least a first f_sanity run can take here")
     args = ap.parse_args(argv)
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start", flush=True)
+    rows = None
     if args.scenes:
-        rows = {"before (main process, f32)": breakdown(args.scenes, False, "float32-list", 0),
-                "now (workers, f16 stored)": breakdown(args.scenes, True, "float16", 1)}
+        engine = str(f_sanity_config(8, Path(tempfile.gettempdir())).model.maps_engine)  # what f_sanity runs
+        rows = {"before (main process, f32, torch)": breakdown(args.scenes, False, "float32-list", 0, "torch"),
+                f"now (workers, f16 stored, {engine})": breakdown(args.scenes, True, "float16", 1, engine)}
         print_breakdown(rows)
+    floor = print_floor(rows, step_seconds(10), int(f_sanity_config(8, Path(tempfile.gettempdir())).trainer.max_steps)) \
+        if args.floor else None
     if args.f_sanity:
         cache = args.cache or Path(tempfile.mkdtemp(prefix="f_sanity_"))
         cache.mkdir(parents=True, exist_ok=True)
-        if args.before:
-            f_sanity_before(args.before, cache)
+        before = f_sanity_before(args.before, cache) if args.before else None
         f_sanity_twice(cache)
+        if before is not None and floor is not None:
+            print(f"    the tree before took {before:.0f} s: no loop makes a first run more than "
+                  f"{before / floor:.2f}x faster on this machine", flush=True)
     print(f"load average {os.getloadavg()[0]:.1f} at the end", flush=True)
     return 0
 

@@ -194,3 +194,25 @@ def test_onnxruntime_missing_is_a_clear_error(tmp_path, monkeypatch):
     with pytest.raises(ConfigError, match="pip install onnxruntime"):
         maps_of(["model.maps_engine=onnxruntime"], tmp_path, tmp_path / "cache")
     assert not list((tmp_path / "cache" / "maps").glob("*"))  # refused before any maps were computed
+
+
+def test_a_batch_of_stored_maps_is_its_items_read_one_by_one():
+    """``PairMaps.__getitems__`` (what a loader calls for a batch) against ``__getitem__``, through the training
+    order's ``EpochItems`` across an epoch boundary: the same maps (float16 widened exactly), keys and order."""
+    import torch
+
+    from geo_transfer.data.pairs.base import EpochItems
+    from geo_transfer.run.maps_cache import PairMaps
+
+    rng = np.random.default_rng(0)
+    maps = rng.normal(size=(5, 2, 4, 3, 3)).astype(np.float16)
+    items = [{"F": torch.full((3, 3), float(i)), "meta": {"index": i}} for i in range(5)]
+    pm = PairMaps(None, maps, items, side=224)
+    ks = [7, 2, 9, 5, 0]  # epochs 1, 0, 1, 1, 0 of a 5-item set
+    many, one = EpochItems(pm, 0).__getitems__(ks), [EpochItems(pm, 0)[k] for k in ks]
+    assert [it["meta"]["index"] for it in many] == [k % 5 for k in ks]
+    for a, b in zip(many, one, strict=True):
+        assert set(a) == set(b) and a["input_side"] == b["input_side"] == 224
+        for k in ("map1", "map2", "F"):
+            assert a[k].dtype == b[k].dtype == torch.float32 and torch.equal(a[k], b[k]), k
+    assert torch.equal(many[0]["map2"], torch.from_numpy(maps[2, 1].astype(np.float32)))

@@ -94,12 +94,21 @@ class PairMaps(Dataset):
         return len(self.items)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
-        m = torch.from_numpy(np.array(self.maps[i], dtype=np.float32))
+        m = torch.from_numpy(np.array(self.maps[i])).float()
         return {"map1": m[0], "map2": m[1], "input_side": self.side, **self.items[i]}
+
+    def __getitems__(self, indices: list[int]) -> list[dict[str, Any]]:
+        """The items ``indices`` (a loader's batch), their maps read from the stored array in one indexing and
+        converted to float32 in one operation: the same items as :meth:`__getitem__`."""
+        # torch's float16 -> float32 conversion is vectorized, numpy's is not (12 ms against ~1 for a batch of 32
+        # Lite0 pairs); both are exact
+        m = torch.from_numpy(self.maps[np.asarray(indices, dtype=np.int64)]).float()
+        return [{"map1": m[k, 0], "map2": m[k, 1], "input_side": self.side, **self.items[i]}
+                for k, i in enumerate(indices)]
 
     def views(self, view: int) -> torch.Tensor:
         """``(N, D, h, w)`` float32: the maps of view ``view`` (0 or 1) of every pair, in memory."""
-        return torch.from_numpy(np.array(self.maps[:, view], dtype=np.float32))
+        return torch.from_numpy(np.array(self.maps[:, view])).float()
 
 
 def cache_problems(cfg, model, dm) -> list[str]:
@@ -368,7 +377,9 @@ def stored_maps(cfg, model, dm) -> tuple[dict[str, PairMaps], dict[str, Any]]:
     folder = Path(cfg.data.cache_dir) / "maps" if cfg.data.get("cache_dir") else None
     # Items are cheap beside the backbone (cropped from the image cache): one process makes them while the backbone
     # uses the other cores; a GPU needs more.
-    workers = min(8, available_cpus() - 1) if on_gpu else min(1, available_cpus() - 1)
+    # On a CPU the backbone's engine runs on every core, and on two cores a loader worker beside it made the stage
+    # slower, not faster (27-28 against 32-34 ms a pair on the f_sanity scenes, docs/performance.md): in-process.
+    workers = min(8, available_cpus() - 1) if on_gpu else (1 if available_cpus() >= 4 else 0)
     out, done = {}, {"key": maps_key(identity), "keys": {}, "read": [], "computed": []}
     if maps_engine(cfg) == "onnxruntime":  # refused before anything is computed
         if device.type != "cpu":

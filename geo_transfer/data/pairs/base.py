@@ -158,6 +158,25 @@ class EpochItems(Dataset):
         finally:
             _TRAIN_EPOCH.reset(token)
 
+    def __getitems__(self, ks: list[int]) -> list[Any]:
+        """A loader's batch: through the dataset's own ``__getitems__`` where it has one (each epoch's items in one
+        call, with that epoch set), else item by item; in the order of ``ks`` either way."""
+        many = getattr(self.dataset, "__getitems__", None)
+        if many is None:
+            return [self[k] for k in ks]
+        n, out = len(self.dataset), [None] * len(ks)
+        by_epoch: dict[int, list[int]] = {}
+        for pos, k in enumerate(ks):
+            by_epoch.setdefault(int(k) // n, []).append(pos)
+        for epoch, positions in by_epoch.items():
+            token = _TRAIN_EPOCH.set((self.seed, epoch))
+            try:
+                for pos, item in zip(positions, many([int(ks[p]) % n for p in positions]), strict=True):
+                    out[pos] = item
+            finally:
+                _TRAIN_EPOCH.reset(token)
+        return out
+
 
 class TrainLoader(DataLoader):
     """The training loader, with the state Lightning stores in checkpoints (``state_dict``).
