@@ -8,8 +8,9 @@ test pools scaled by the same factor; a fresh cache folder):
       rendering the views into the image cache, making the items (crop and normalize: the "decoding" of the
       image cache), the backbone's forward pass, copying the maps into their array, writing the stored maps;
       once the way a run did it before (every step in the main process, float32 maps in memory) and once as
-      now (scenes drawn and rendered by one worker process per CPU, items made by a loader worker, float16
-      maps written to the cache), then a second run's read of the stored maps;
+      now (scenes drawn and rendered by one worker process per CPU, items made by a loader worker, the
+      backbone run by f_sanity's ``model.maps_engine``, float16 maps written to the cache), then a second
+      run's read of the stored maps;
   (2) the same per-pair rates extrapolated to f_sanity's 4,096 + 32 + 256 pairs (a linear extrapolation:
       every step is per pair);
   (3) with ``--f-sanity``, the wall time and peak RSS of ``python train.py experiment=f_sanity`` run twice on

@@ -376,10 +376,10 @@ def stored_maps(cfg, model, dm) -> tuple[dict[str, PairMaps], dict[str, Any]]:
     identity = maps_identity(cfg, backbone, device.type)
     folder = Path(cfg.data.cache_dir) / "maps" if cfg.data.get("cache_dir") else None
     # Items are cheap beside the backbone (cropped from the image cache): one process makes them while the backbone
-    # uses the other cores; a GPU needs more.
-    # On a CPU the backbone's engine runs on every core, and on two cores a loader worker beside it made the stage
-    # slower, not faster (27-28 against 32-34 ms a pair on the f_sanity scenes, docs/performance.md): in-process.
-    workers = min(8, available_cpus() - 1) if on_gpu else (1 if available_cpus() >= 4 else 0)
+    # uses the other cores; a GPU needs more. (In-process on two cores the stage was 10-15 % faster, but the
+    # images' buffers, freed and allocated again 8,768 times, raised glibc's mmap threshold and the heap kept
+    # them: 9.3 GB peak for f_sanity's maps against 2.9 with the worker, whose images arrive in shared memory.)
+    workers = min(8, available_cpus() - 1) if on_gpu else min(1, available_cpus() - 1)
     out, done = {}, {"key": maps_key(identity), "keys": {}, "read": [], "computed": []}
     if maps_engine(cfg) == "onnxruntime":  # refused before anything is computed
         if device.type != "cpu":

@@ -2,9 +2,12 @@
 
 With ``augment_on=worker`` (the per-item path) a loader worker crops, warps, jitters and normalizes
 every pair. With ``augment_on=device`` the worker only reads the decoded ``uint8`` source images from
-the memory-mapped cache and draws the item's random parameters from the item's generator, in the
+the memory-mapped cache (an F pair's views not even that: it names their rows in the cache file and the
+crop's corner, and the renderer reads the two windows from the file, :class:`ViewsFile`) and draws the
+item's random parameters from the item's generator, in the
 same order as the per-item path (so training stays a pure function of (seed, epoch, item), and
-resume stays bit-identical); the item's renderer (:class:`RigidDeviceAugment` or
+resume stays bit-identical); a batch's tensors travel from the worker in one piece (:func:`pack_tensors`);
+the item's renderer (:class:`RigidDeviceAugment` or
 :class:`FundamentalDeviceAugment`) then renders the whole batch in a few tensor operations on the
 device where the batch lands (the data module's ``on_after_batch_transfer``,
 :meth:`geo_transfer.data.pairs.base.PairDataModule.on_after_batch_transfer`): crop by indexing, the rigid
