@@ -116,10 +116,11 @@ def breakdown(scenes: int, parallel: bool, dtype: str, workers: int, engine: str
         # The maps stage, each step timed on its own (the loader's items are made before the backbone runs).
         backbone = model.backbone.eval()
         encode = maps_cache.encode
-        t = time.perf_counter()
-        runner = maps_cache.OnnxRuntimeBackbone(backbone, int(cfg.backbone.img_size)) if engine == "onnxruntime" \
-            else backbone
-        clock.s["(engine export, once a run)"] = time.perf_counter() - t  # not per pair: never extrapolated
+        runner = backbone
+        if engine == "onnxruntime":
+            t = time.perf_counter()
+            runner = maps_cache.OnnxRuntimeBackbone(backbone, int(cfg.backbone.img_size))
+            clock.s["(engine export, once a run)"] = time.perf_counter() - t  # not per pair: never extrapolated
         with torch.no_grad():
             for ds in (dm.train_set, dm.val_set, dm.test_set):
                 loader = torch.utils.data.DataLoader(ds, batch_size=maps_cache.ENCODE_BATCH, num_workers=workers,

@@ -216,3 +216,30 @@ def test_a_batch_of_stored_maps_is_its_items_read_one_by_one():
         for k in ("map1", "map2", "F"):
             assert a[k].dtype == b[k].dtype == torch.float32 and torch.equal(a[k], b[k]), k
     assert torch.equal(many[0]["map2"], torch.from_numpy(maps[2, 1].astype(np.float32)))
+
+
+def test_the_maps_writer_stores_what_np_save_would_or_nothing(tmp_path):
+    """``AtomicNpyWriter`` (the maps written as computed, never held whole): the bytes of ``np.save`` of the whole
+    array and a digest the cache's reader accepts; a failure or a short write leaves no file."""
+    from geo_transfer.data.pairs.images import AtomicNpyWriter, _load_cached, atomic_save_npy, digest_path
+
+    a = np.random.default_rng(1).integers(0, 255, (7, 2, 3, 4), dtype=np.uint8)
+    with AtomicNpyWriter(tmp_path / "parts.npy", a.shape, np.uint8) as w:
+        for s in range(0, 7, 3):
+            w.write(a[s : s + 3])
+    atomic_save_npy(tmp_path / "whole.npy", a)
+    assert (tmp_path / "parts.npy").read_bytes() == (tmp_path / "whole.npy").read_bytes()
+    assert digest_path(tmp_path / "parts.npy").read_text() == digest_path(tmp_path / "whole.npy").read_text()
+    assert np.array_equal(_load_cached(tmp_path / "parts.npy", a.shape), a)
+    with pytest.raises(ValueError, match="5 rows written of 7"):
+        with AtomicNpyWriter(tmp_path / "short.npy", a.shape, np.uint8) as w:
+            w.write(a[:5])
+    with pytest.raises(RuntimeError, match="stopped"):
+        with AtomicNpyWriter(tmp_path / "failed.npy", a.shape, np.uint8) as w:
+            w.write(a[:3])
+            raise RuntimeError("stopped")
+    with pytest.raises(ValueError, match="does not fit"):
+        with AtomicNpyWriter(tmp_path / "wide.npy", a.shape, np.uint8) as w:
+            w.write(np.zeros((1, 2, 3, 5), np.uint8))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["parts.npy", "parts.npy.sha256", "whole.npy",
+                                                          "whole.npy.sha256"]

@@ -19,7 +19,8 @@ first job computed; rendering a training set of thousands of pairs to hash it wo
 maps save). So every seed, head, loss, learning rate and sweep job over the same backbone and pairs reads the
 maps the first one computed, and ``python -m geo_transfer.data prepare experiment=<grid>`` computes them for a
 whole grid. They are written through
-the image cache's writer and read through its reader (:func:`~geo_transfer.data.pairs.images.atomic_save_npy`,
+the image cache's writer and read through its reader (:class:`~geo_transfer.data.pairs.images.AtomicNpyWriter`,
+as they are computed,
 ``_load_cached``: atomic, checked on read; stored as the bytes of the maps), built under a
 :class:`~geo_transfer.data.pairs.build_lock.BuildLock` (a second job waits for the first and reads its maps), and
 memory-mapped: a run holds its maps once, in the page cache. ``model.maps_engine`` says what runs the backbone
@@ -32,6 +33,7 @@ key that misses something the maps depend on are computed again, with a warning,
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -50,7 +52,7 @@ from geo_transfer.baselines.sift_ransac import MATCHING_BASELINES
 from geo_transfer.data.pairs.base import EpochItems
 from geo_transfer.data.pairs.build_lock import BuildLock
 from geo_transfer.data.pairs.device_augment import DEVICE_AUGMENT_KEY
-from geo_transfer.data.pairs.images import _load_cached, atomic_save_npy, available_cpus
+from geo_transfer.data.pairs.images import AtomicNpyWriter, _load_cached, available_cpus
 from geo_transfer.errors import ConfigError
 from geo_transfer.progress import progress
 
@@ -298,23 +300,59 @@ def encode(backbone, x: torch.Tensor, device: torch.device) -> torch.Tensor:
     return torch.stack([a, b], dim=1).cpu()
 
 
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim`` (``None`` elsewhere)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+def release_freed_memory() -> None:
+    """Give the memory this process has freed back to the system, where the C library can (glibc).
+
+    A batch of maps passes through buffers of megabytes (the engine's output, its float16 copy); glibc serves
+    them from its heap once the first such buffer has been freed (its mmap threshold rises to their size) and
+    keeps what they leave: without this, an f_sanity run's maps stage grew by about 0.5 MB a pair (0.8 GB over
+    1,536 pairs, 4.3 GB peak for the whole run), with it stays flat."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
 def compute_maps(backbone, dataset, device: torch.device, dtype: str, what: str, lock: BuildLock | None = None,
-                 workers: int = 0) -> tuple[np.ndarray, list[dict[str, Any]], int]:
+                 workers: int = 0, path: Path | None = None) -> tuple[np.ndarray | None, list[dict[str, Any]], int]:
     """The maps ``(N, 2, D, h, w)`` of every pair of ``dataset`` (``dtype``), the items without their images and
-    the images' side; items made by ``workers`` loader processes while the backbone runs here."""
+    the images' side; items made by ``workers`` loader processes while the backbone runs here. With ``path`` the
+    maps are stored there as they come (:class:`AtomicNpyWriter`, as their bytes: :func:`_read`) instead of
+    returned (``None``): a run never holds them whole in memory."""
     loader = DataLoader(dataset, batch_size=ENCODE_BATCH, num_workers=workers, collate_fn=_image_batch)
-    maps, items, side, start = None, [], 0, 0
+    maps, writer, items, side, start = None, None, [], 0, 0
     sizes = [min(ENCODE_BATCH, len(dataset) - s) for s in range(0, len(dataset), ENCODE_BATCH)]
-    for x, rest in progress(loader, len(dataset), what, "pairs", log, sizes):
-        m = encode(backbone, x, device)
-        if maps is None:
-            maps = np.empty((len(dataset), *m.shape[1:]), dtype=MAPS_DTYPES[dtype])
-        maps[start : start + len(m)] = m.numpy()
-        start += len(m)
-        items += _owned(rest)
-        side = int(x.shape[-1])
-        if lock is not None:
-            lock.beat()
+    with contextlib.ExitStack() as stack:
+        for x, rest in progress(loader, len(dataset), what, "pairs", log, sizes):
+            m = np.ascontiguousarray(encode(backbone, x, device).numpy(), dtype=MAPS_DTYPES[dtype])
+            if path is not None:
+                if writer is None:
+                    item = m.dtype.itemsize
+                    shape = (len(dataset), *m.shape[1:-1], m.shape[-1] * item)
+                    writer = stack.enter_context(AtomicNpyWriter(path, shape, np.uint8))
+                writer.write(m.view(np.uint8))
+            else:
+                if maps is None:
+                    maps = np.empty((len(dataset), *m.shape[1:]), dtype=MAPS_DTYPES[dtype])
+                maps[start : start + len(m)] = m
+            start += len(m)
+            items += _owned(rest)
+            side = int(x.shape[-1])
+            del x, m
+            release_freed_memory()
+            if lock is not None:
+                lock.beat()
     return maps, items, side
 
 
@@ -358,9 +396,7 @@ def stage_maps(backbone, dataset, device: torch.device, dtype: str, path: Path |
     with BuildLock(path.with_name(f".{path.name}.lock"), what=what + f" ({path})") as lock:
         if (maps := stored()) is not None:  # stored while this run waited
             return read(maps)
-        maps, items, side = compute_maps(engine(), dataset, device, dtype, what, lock, workers)
-        atomic_save_npy(path, maps.view(np.uint8))
-    del maps
+        _, items, side = compute_maps(engine(), dataset, device, dtype, what, lock, workers, path=path)
     return PairMaps(dataset, _read(path, len(dataset), probe.shape, dtype), items, side), False
 
 

@@ -249,6 +249,50 @@ def atomic_save_npy(path: Path, array: np.ndarray) -> None:
     _checked[_stamp(path)] = h.hexdigest()
 
 
+class AtomicNpyWriter:
+    """:func:`atomic_save_npy` of an array written in parts, never held whole: ``shape`` and ``dtype`` up front,
+    then :meth:`write` of consecutive blocks of rows, in order; on a clean exit from the ``with`` block the file
+    (the bytes ``np.save`` writes for that array) and its digest are put in place as :func:`atomic_save_npy`
+    does; on an exception, or if fewer rows were written than ``shape`` says, nothing is."""
+
+    def __init__(self, path: Path, shape: tuple[int, ...], dtype) -> None:
+        self.path, self.shape, self.dtype = path, tuple(shape), np.dtype(dtype)
+        self.rows = 0
+
+    def __enter__(self) -> AtomicNpyWriter:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self.h = hashlib.new(CACHE_DIGEST)
+        self.f = open(self.tmp, "wb")  # noqa: SIM115 - closed in __exit__
+        header = {"descr": np.lib.format.dtype_to_descr(self.dtype), "fortran_order": False, "shape": self.shape}
+        np.lib.format.write_array_header_1_0(_Hashing(self.f, self.h), header)
+        return self
+
+    def write(self, block: np.ndarray) -> None:
+        block = np.ascontiguousarray(block, dtype=self.dtype)
+        if block.shape[1:] != self.shape[1:] or self.rows + len(block) > self.shape[0]:
+            raise ValueError(f"{self.path}: a block of shape {block.shape} after {self.rows} rows does not fit "
+                             f"an array of shape {self.shape}")
+        _Hashing(self.f, self.h).write(memoryview(block).cast("B"))
+        self.rows += len(block)
+
+    def __exit__(self, kind, value, tb) -> None:
+        self.f.close()
+        side = digest_path(self.path)
+        side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+        try:
+            if kind is None and self.rows != self.shape[0]:
+                raise ValueError(f"{self.path}: {self.rows} rows written of {self.shape[0]}")
+            if kind is None:
+                side_tmp.write_text(self.h.hexdigest() + "\n")
+                os.replace(side_tmp, side)
+                os.replace(self.tmp, self.path)
+                _checked[_stamp(self.path)] = self.h.hexdigest()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+            side_tmp.unlink(missing_ok=True)
+
+
 def gray3(img: np.ndarray) -> np.ndarray:
     """``(H, W, 3)`` uint8 RGB as gray in all three channels: torchvision's ``Grayscale(num_output_channels=3)``
     (ITU-R 601 weights 0.299, 0.587, 0.114, rounded), the first transform of the authors' ``get_transform``."""
