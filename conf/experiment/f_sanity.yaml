@@ -13,9 +13,9 @@
 #   no rotation  rot. 7.69 (the test pairs' mean angle: what R_hat = I scores)
 # i.e. rotation and translation are read from images never seen, clearly better than either uninformed guess, far from the
 # eight-point algorithm on the GT points (2e-6 deg); with the float16 stored maps computed by ONNX Runtime and fused
-# Adam (below): rot. 6.19, transl. 49.8, SED 422 (seed 0; docs/performance.md). 368 s on 2 idle cores, the maps
-# 112 s of it; 238 s for another seed, which reads the stored maps (paths.cache_dir/maps) in 4 s (the tree before
-# the maps were stored: 594 s, 11.7 GB peak RSS; now 2.9 GB). With the default 8-degree rotations nothing measured
+# Adam (below): rot. 6.19, transl. 49.8, SED 422 (seed 0; docs/performance.md). 368-421 s on 2 cores, the maps
+# 112-134 s of it; 234-238 s for another seed, which reads the stored maps (paths.cache_dir/maps) in 4 s (the tree
+# before the maps were stored: 594-645 s, 11.7 GB peak RSS; now 2.6 GB). With the default 8-degree rotations nothing measured
 # reads the rotation better than "no rotation" by more than its standard error (docs/f_learning.md).
 defaults:
   - override /data: sample
