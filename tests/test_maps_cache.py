@@ -198,7 +198,7 @@ def test_onnxruntime_missing_is_a_clear_error(tmp_path, monkeypatch):
 
 def test_a_batch_of_stored_maps_is_its_items_read_one_by_one():
     """``PairMaps.__getitems__`` (what a loader calls for a batch) against ``__getitem__``, through the training
-    order's ``EpochItems`` across an epoch boundary: the same maps (float16 widened exactly), keys and order."""
+    order's ``EpochItems``: the same maps (float16 widened exactly), keys and order, in one call."""
     import torch
 
     from geo_transfer.data.pairs.base import EpochItems
@@ -208,14 +208,19 @@ def test_a_batch_of_stored_maps_is_its_items_read_one_by_one():
     maps = rng.normal(size=(5, 2, 4, 3, 3)).astype(np.float16)
     items = [{"F": torch.full((3, 3), float(i)), "meta": {"index": i}} for i in range(5)]
     pm = PairMaps(None, maps, items, side=224)
-    ks = [7, 2, 9, 5, 0]  # epochs 1, 0, 1, 1, 0 of a 5-item set
+    ks = [7, 9, 5, 8]  # items 2, 4, 0, 3 of epoch 1 of a 5-item set
     many, one = EpochItems(pm, 0).__getitems__(ks), [EpochItems(pm, 0)[k] for k in ks]
+    assert [it["meta"]["index"] for it in EpochItems(pm, 0).__getitems__([4, 5])] == [4, 0]  # across an epoch's end
     assert [it["meta"]["index"] for it in many] == [k % 5 for k in ks]
     for a, b in zip(many, one, strict=True):
         assert set(a) == set(b) and a["input_side"] == b["input_side"] == 224
         for k in ("map1", "map2", "F"):
             assert a[k].dtype == b[k].dtype == torch.float32 and torch.equal(a[k], b[k]), k
     assert torch.equal(many[0]["map2"], torch.from_numpy(maps[2, 1].astype(np.float32)))
+    called = []
+    pm.__getitems__ = lambda idx: called.append(idx) or PairMaps.__getitems__(pm, idx)
+    EpochItems(pm, 0).__getitems__(ks)
+    assert called == [[2, 4, 0, 3]]  # one call for the batch
 
 
 def test_the_maps_writer_stores_what_np_save_would_or_nothing(tmp_path):

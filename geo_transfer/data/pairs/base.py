@@ -159,23 +159,17 @@ class EpochItems(Dataset):
             _TRAIN_EPOCH.reset(token)
 
     def __getitems__(self, ks: list[int]) -> list[Any]:
-        """A loader's batch: through the dataset's own ``__getitems__`` where it has one (each epoch's items in one
-        call, with that epoch set), else item by item; in the order of ``ks`` either way."""
-        many = getattr(self.dataset, "__getitems__", None)
-        if many is None:
+        """A loader's batch: through the dataset's own ``__getitems__`` where it has one, with the batch's epoch
+        set; item by item otherwise, and for a batch that spans the end of an epoch."""
+        many, n = getattr(self.dataset, "__getitems__", None), len(self.dataset)
+        epochs = {int(k) // n for k in ks}
+        if many is None or len(epochs) != 1:
             return [self[k] for k in ks]
-        n, out = len(self.dataset), [None] * len(ks)
-        by_epoch: dict[int, list[int]] = {}
-        for pos, k in enumerate(ks):
-            by_epoch.setdefault(int(k) // n, []).append(pos)
-        for epoch, positions in by_epoch.items():
-            token = _TRAIN_EPOCH.set((self.seed, epoch))
-            try:
-                for pos, item in zip(positions, many([int(ks[p]) % n for p in positions]), strict=True):
-                    out[pos] = item
-            finally:
-                _TRAIN_EPOCH.reset(token)
-        return out
+        token = _TRAIN_EPOCH.set((self.seed, epochs.pop()))
+        try:
+            return many([int(k) % n for k in ks])
+        finally:
+            _TRAIN_EPOCH.reset(token)
 
 
 class TrainLoader(DataLoader):
