@@ -231,8 +231,22 @@ def atomic_save_npy(path: Path, array: np.ndarray) -> None:
 
     The digest is written first: a crash between the two leaves a digest that the old file fails, so it is
     rebuilt, never trusted."""
-    with AtomicNpyWriter(path, array.shape, array.dtype) as w:
-        w.write(array)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    side = digest_path(path)
+    side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+    h = hashlib.new(CACHE_DIGEST)
+    try:
+        with open(tmp, "wb") as f:
+            np.save(_Hashing(f, h), array)
+        side_tmp.write_text(h.hexdigest() + "\n")
+        os.replace(side_tmp, side)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        side_tmp.unlink(missing_ok=True)
+        raise
+    _checked[_stamp(path)] = h.hexdigest()
 
 
 class AtomicNpyWriter:
